@@ -1,0 +1,292 @@
+"""Building a cache: every sampling location traced, its octree built, written to disk.
+
+Locations are independent, so a build is a pool of threads (Embree and numpy release the GIL)
+over the locations that have no valid file yet: a killed build resumes where it stopped, and
+a farm can split the work with ``shard=(i, n)`` and join it with ``merge_shards``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import threading
+import time
+from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from . import cachefile
+from .errors import BuildCancelled, InputError, MemoryBudgetError
+from .grid import Grid
+from .mesh import Mesh
+from .octree import RayOctree
+from .paths import trace_location
+from .resources import available_memory, free_disk
+from .settings import BuildSettings, check_box, scene_box
+from .tracing import Tracer
+
+# Bytes per ray-map pixel and plane on disk (t0 or start, direction, length, layer) and, when
+# loaded, in the projection tables (bilinear coefficients of one layer).
+_DISK_PER_PIXEL = 20
+_RAM_PER_PIXEL = 140
+# At most this many locations are ever estimated to be loaded at once (two cells and spare).
+_RESIDENT_LOCATIONS = 16
+# Refuse a grid with more sampling locations than this outright.
+MAX_LOCATIONS = 250_000
+
+
+@dataclass(frozen=True)
+class Estimate:
+    locations: int
+    disk_bytes: int  # whole cache
+    ram_bytes: int  # working memory at run time (and per worker during the build)
+    seconds: float  # on one core, from measured throughput
+
+    def describe(self) -> str:
+        return (f"{self.locations} locations, ~{self.disk_bytes / 1e6:.0f} MB on disk, "
+                f"~{self.ram_bytes / 1e6:.0f} MB of memory, ~{self.seconds:.0f} s on one core")
+
+
+def estimate(grid: Grid, settings: BuildSettings, n_reflectors: int) -> Estimate:
+    """Size and time of a cache, before building it (the panel shows this)."""
+    planes = n_reflectors * settings.bounces
+    pixels = settings.ray_map ** 2
+    per_location_disk = planes * pixels * _DISK_PER_PIXEL + 400_000 * n_reflectors
+    per_location_ram = planes * pixels * _RAM_PER_PIXEL
+    seconds = grid.count * n_reflectors * (0.05 + 0.15 * settings.bounces) * (pixels / 65536)
+    return Estimate(grid.count, grid.count * per_location_disk, _RESIDENT_LOCATIONS * per_location_ram, seconds)
+
+
+def inputs_hash(reflectors: list[Mesh], grid: Grid, settings: BuildSettings, box) -> str:
+    """What a cache depends on. Diffuse objects are not part of it: they may move freely."""
+    lo, hi = box
+    record = {
+        "version": cachefile.VERSION,
+        "grid": grid.to_json(),
+        "settings": settings.to_json(),
+        "box": [np.asarray(lo, float).tolist(), np.asarray(hi, float).tolist()],
+        "reflectors": [m.digest() for m in reflectors],
+    }
+    return hashlib.sha256(json.dumps(record, sort_keys=True).encode()).hexdigest()
+
+
+def check_inputs(reflectors, grid: Grid, settings: BuildSettings, box, folder=None) -> Estimate:
+    """Reject what cannot be built, with a message a user can act on."""
+    if not reflectors:
+        raise InputError("no reflector: tag at least one mesh as a reflector")
+    if grid.count > MAX_LOCATIONS:
+        raise MemoryBudgetError(f"the grid has {grid.count} sampling locations (shape {grid.shape}); "
+                                f"at most {MAX_LOCATIONS} are supported: use fewer nodes per axis")
+    est = estimate(grid, settings, len(reflectors))
+    mem = available_memory()
+    if mem is not None and est.ram_bytes > mem:
+        raise MemoryBudgetError(f"ray maps of {settings.ray_map}^2 for {len(reflectors)} reflectors with {settings.bounces} "
+                                f"bounces need ~{est.ram_bytes / 1e9:.1f} GB of memory, {mem / 1e9:.1f} GB is available: "
+                                "use a smaller ray map or fewer bounces")
+    if folder is not None:
+        disk = free_disk(folder)
+        if disk is not None and est.disk_bytes > disk:
+            raise MemoryBudgetError(f"the cache needs ~{est.disk_bytes / 1e9:.1f} GB on disk, {disk / 1e9:.1f} GB is free in "
+                                    f"{folder}: use fewer sampling locations or a smaller ray map")
+    lo, hi = box
+    locations = grid.locations()
+    outside = ~np.all((locations >= lo) & (locations <= hi), axis=1)
+    if outside.any():
+        raise InputError(f"{int(outside.sum())} sampling locations lie outside the scene box, e.g. "
+                         f"{np.round(locations[np.argmax(outside)], 4).tolist()}")
+    for m in reflectors:
+        inside = _inside_closed(m, locations)
+        if inside.any():
+            raise InputError(f"sampling location {np.round(locations[np.argmax(inside)], 4).tolist()} is inside "
+                             f"reflector '{m.name}'; shrink or move the sampling volume")
+    return est
+
+
+def _inside_closed(mesh: Mesh, points: np.ndarray) -> np.ndarray:
+    """Points inside a watertight mesh (crossing parity along +x); none for an open mesh."""
+    if not mesh.is_closed():
+        return np.zeros(len(points), bool)
+    tracer = Tracer([mesh])
+    # An oblique direction, so that rays do not run along the edges of axis-aligned meshes.
+    direction = np.broadcast_to(np.array([0.5701, 0.5803, 0.5816]) / np.linalg.norm([0.5701, 0.5803, 0.5816]), points.shape)
+    origin = points.astype(np.float64).copy()
+    crossings = np.zeros(len(points), np.int64)
+    active = np.arange(len(points))
+    step = 1e-6 * float(np.ptp(mesh.vertices, axis=0).max())
+    for _ in range(64):
+        if len(active) == 0:
+            break
+        hits = tracer.intersect(origin[active], direction[active], offset=step)
+        active = active[hits.hit]
+        crossings[active] += 1
+        origin[active] = origin[active] + hits.t[hits.hit][:, None] * direction[active]
+    return crossings % 2 == 1
+
+
+class _Scene:
+    """Embree scenes shared by every worker of one build."""
+
+    def __init__(self, reflectors, box, settings):
+        self.reflectors = reflectors
+        self.box = box
+        self.settings = settings
+        self.primary = [Tracer([m]) for m in reflectors]
+        self.secondary = Tracer(reflectors)
+
+    def build_location(self, eye) -> tuple[dict[str, np.ndarray], dict]:
+        t0 = time.perf_counter()
+        s = self.settings
+        rays = trace_location(eye, self.reflectors, self.primary, self.secondary, self.box, s.ray_map, s.bounces)
+        t1 = time.perf_counter()
+        octree = RayOctree.build(rays, self.box, s.seed_stride, s.octree_depth, s.max_extra_depth, s.max_leaf_rays)
+        t2 = time.perf_counter()
+        arrays = {**rays.to_arrays(), **octree.to_arrays()}
+        stats = {**octree.stats(), "trace_seconds": t1 - t0, "octree_seconds": t2 - t1,
+                 "layers": [list(l) for l in rays.layers], "bytes": int(sum(a.nbytes for a in arrays.values()))}
+        return arrays, stats
+
+
+ProgressFn = Callable[[int, int, float], None]
+
+
+def build_cache(reflectors: list[Mesh], occluders: list[Mesh] | None = None, grid: Grid | None = None,
+                settings: BuildSettings | None = None, path=None, workers: int | None = None,
+                progress: ProgressFn | None = None, shard: tuple[int, int] | None = None,
+                cancel: threading.Event | None = None, box=None):
+    """Build (or resume) the cache at ``path`` and return it loaded.
+
+    ``occluders`` (the diffuse meshes) only widen the default scene box: the cache does not
+    depend on them. ``progress(done, total, eta_seconds)`` is called from this thread.
+    ``shard=(i, n)`` builds locations i, i+n, i+2n, ...; join the shards with merge_shards.
+    Setting ``cancel`` stops after the locations in flight; they are kept for a later resume.
+    """
+    from .cache import load_cache
+
+    if grid is None or path is None:
+        raise InputError("build_cache needs a grid and a path")
+    settings = settings or BuildSettings()
+    reflectors = list(reflectors)
+    if not reflectors:
+        raise InputError("no reflector: tag at least one mesh as a reflector")
+    if box is None:
+        box = scene_box(reflectors + list(occluders or []), [grid.lo, grid.hi])
+    box = check_box(*box)
+    folder = cachefile.make_folder(path)
+    check_inputs(reflectors, grid, settings, box, folder)
+    digest = inputs_hash(reflectors, grid, settings, box)
+    if shard is not None:
+        i, n = shard
+        if not (isinstance(i, int) and isinstance(n, int) and 0 <= i < n):
+            raise InputError(f"shard must be (i, n) with 0 <= i < n, got {shard}")
+    todo = [k for k in range(grid.count) if shard is None or k % shard[1] == shard[0]]
+    stats = {}
+    pending = []
+    for k in todo:
+        meta = cachefile.read_location_meta(folder / cachefile.location_name(k))
+        if meta is not None and meta.get("inputs") == digest and meta.get("index") == k:
+            stats[k] = meta["stats"]  # built before: resume skips it
+        else:
+            pending.append(k)
+    scene = _Scene(reflectors, box, settings)
+    locations = grid.locations()
+    workers = max(1, workers or os.cpu_count() or 1)
+    total, done = len(todo), len(todo) - len(pending)
+    start = time.perf_counter()
+    if progress:
+        progress(done, total, float("nan"))
+
+    def one(k):
+        arrays, st = scene.build_location(locations[k])
+        cachefile.write_location(folder / cachefile.location_name(k), arrays, {"index": k, "inputs": digest, "stats": st})
+        return k, st
+
+    cancelled = False
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        queue = iter(pending)
+        running = set()
+        while True:
+            while not cancelled and len(running) < 2 * workers:
+                k = next(queue, None)
+                if k is None:
+                    break
+                running.add(pool.submit(one, k))
+            if not running:
+                break
+            finished, running = wait(running, return_when=FIRST_COMPLETED)
+            for f in finished:
+                k, st = f.result()
+                stats[k] = st
+                done += 1
+            if cancel is not None and cancel.is_set():
+                cancelled = True
+            if progress:
+                built = done - (len(todo) - len(pending))
+                rate = (time.perf_counter() - start) / max(built, 1)
+                progress(done, total, rate * (total - done))
+    record = _manifest(folder, grid, settings, box, reflectors, digest, stats)
+    if shard is not None:
+        cachefile.write_json(folder / cachefile.shard_name(*shard), record)
+    if cancelled:
+        raise BuildCancelled(f"build cancelled after {done} of {total} locations; they are kept and a new build resumes")
+    if shard is not None:
+        return None
+    cachefile.write_json(folder / cachefile.MANIFEST, record)
+    return load_cache(folder)
+
+
+def _manifest(folder, grid, settings, box, reflectors, digest, stats: dict[int, dict]) -> dict:
+    entries = [{"index": k, "file": cachefile.location_name(k), "bytes": stats[k]["bytes"], "layers": stats[k]["layers"],
+                "file_bytes": os.path.getsize(folder / cachefile.location_name(k)),
+                "rays_per_leaf_avg": stats[k]["rays_per_leaf_avg"], "rays_per_leaf_max": stats[k]["rays_per_leaf_max"],
+                "seconds": stats[k]["trace_seconds"] + stats[k]["octree_seconds"]} for k in sorted(stats)]
+    return {
+        "format": cachefile.FORMAT,
+        "version": cachefile.VERSION,
+        "inputs": digest,
+        "grid": grid.to_json(),
+        "settings": settings.to_json(),
+        "box": [np.asarray(box[0]).tolist(), np.asarray(box[1]).tolist()],
+        "reflectors": [{"name": m.name, "digest": m.digest(), "triangles": int(len(m.triangles))} for m in reflectors],
+        "locations": entries,
+        "stats": _summary(entries),
+    }
+
+
+def _summary(entries: list[dict]) -> dict:
+    if not entries:
+        return {"bytes_per_location": 0.0, "rays_per_leaf_avg": 0.0, "rays_per_leaf_max": 0, "seconds_per_location": 0.0}
+    return {
+        "bytes_per_location": float(np.mean([e["bytes"] for e in entries])),
+        "rays_per_leaf_avg": float(np.mean([e["rays_per_leaf_avg"] for e in entries])),
+        "rays_per_leaf_max": int(max(e["rays_per_leaf_max"] for e in entries)),
+        "seconds_per_location": float(np.mean([e["seconds"] for e in entries])),
+    }
+
+
+def merge_shards(path):
+    """Join the shard manifests of a farm build into the cache manifest (deterministic)."""
+    from .cache import load_cache
+
+    folder = Path(path)
+    shards = sorted(folder.glob("shard_*_of_*.json"))
+    if not shards:
+        raise InputError(f"no shard manifests in {folder}")
+    records = [cachefile.read_json(s) for s in shards]
+    first = records[0]
+    for s, r in zip(shards, records):
+        if r["inputs"] != first["inputs"]:
+            raise InputError(f"{s.name} was built from other inputs than {shards[0].name}; rebuild that shard")
+    by_index = {loc["index"]: loc for r in records for loc in r["locations"]}
+    grid = Grid.from_json(first["grid"])
+    missing = sorted(set(range(grid.count)) - set(by_index))
+    if missing:
+        raise InputError(f"{len(missing)} of {grid.count} locations are in no shard (e.g. #{missing[0]}); build the missing shards")
+    merged = dict(first)
+    merged["locations"] = [by_index[k] for k in sorted(by_index)]
+    merged["stats"] = _summary(merged["locations"])
+    cachefile.write_json(folder / cachefile.MANIFEST, merged)
+    return load_cache(folder)

@@ -1,0 +1,205 @@
+"""A built cache, loaded: locating the eye, projecting and morphing points."""
+
+from __future__ import annotations
+
+import os
+import threading
+from collections import OrderedDict
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+from . import cachefile, morph
+from .errors import CacheError, CorruptCacheError, StaleCacheError
+from .grid import CellLocation, Grid
+from .location import LocationRays
+from .octree import RayOctree
+from .projection import LocationProjector, Projection
+from .settings import BuildSettings
+
+
+class Cache:
+    """Sampling locations are loaded on demand and kept in a small LRU (``resident``)."""
+
+    def __init__(self, folder: Path, manifest: dict, resident: int = 32):
+        self.folder = Path(folder)
+        self.manifest = manifest
+        self.grid = Grid.from_json(manifest["grid"])
+        self.settings = BuildSettings.from_json(manifest["settings"])
+        self.box = tuple(np.asarray(b, np.float64) for b in manifest["box"])
+        self.inputs_hash = manifest["inputs"]
+        self.resident = resident
+        self._loaded: OrderedDict[int, LocationProjector] = OrderedDict()
+        self._lock = threading.Lock()
+
+    @property
+    def stats(self) -> dict:
+        return self.manifest["stats"]
+
+    @property
+    def layers(self) -> list[tuple[int, ...]]:
+        """Every layer that occurs at some location."""
+        seen = {tuple(l) for loc in self.manifest["locations"] for l in loc["layers"]}
+        return sorted(seen, key=lambda l: (len(l), l))
+
+    def is_stale(self, inputs_hash: str) -> bool:
+        return inputs_hash != self.inputs_hash
+
+    def locate(self, eye) -> CellLocation:
+        return self.grid.locate(eye)
+
+    def location(self, index: int) -> LocationProjector:
+        """The projector of one sampling location (loaded from disk on first use)."""
+        index = int(index)
+        with self._lock:
+            hit = self._loaded.get(index)
+            if hit is not None:
+                self._loaded.move_to_end(index)
+                return hit
+        projector = self._read(index)
+        with self._lock:
+            self._loaded[index] = projector
+            while len(self._loaded) > self.resident:
+                self._loaded.popitem(last=False)
+        return projector
+
+    def _read(self, index: int) -> LocationProjector:
+        if not 0 <= index < self.grid.count:
+            raise IndexError(f"location {index} is not in this cache (0..{self.grid.count - 1})")
+        path = self.folder / cachefile.location_name(index)
+        arrays, meta = cachefile.read_location(path)
+        if meta.get("index") != index or meta.get("inputs") != self.inputs_hash:
+            raise CorruptCacheError(f"cache file {path} belongs to another build; rebuild the cache")
+        try:
+            rays = LocationRays.from_arrays(arrays, str(path))
+            octree = RayOctree.from_arrays(arrays)
+        except KeyError as e:
+            raise CorruptCacheError(f"cache file {path} lacks {e}; rebuild the cache") from e
+        return LocationProjector(rays, octree)
+
+    def project(self, points, location_index: int) -> list[Projection]:
+        """Every layer's projection of points at one sampling location."""
+        return self.location(location_index).project(np.asarray(points, np.float64))
+
+    def morph(self, points, eye, min_weight: float = morph.MIN_WEIGHT) -> list[Projection]:
+        """The reflections of (moving) points seen from ``eye``: projected at the eye's cell's
+        corners and blended. Each corner starts from the previous one's answers."""
+        corners = [(self.location(i), w) for i, w in _corners(self.locate(eye))]
+
+        def chunk(points):
+            known: dict[tuple, np.ndarray] = {}
+            per_corner = []
+            for projector, weight in corners:
+                projections = projector.project(points, morph.guesses_from(known, projector) if known else None)
+                morph.remember(known, projections)
+                per_corner.append((weight, projector.rays.eye, projections))
+            return morph.combine(per_corner, eye, min_weight)
+
+        return _in_parallel(chunk, np.asarray(points, np.float64))
+
+    def static(self, points) -> "StaticPoints":
+        return StaticPoints(self, points)
+
+
+class StaticPoints:
+    """Points that do not move: their projections are computed once per location and kept, so
+    a frame costs only the blend (or, on the GPU, nothing but uploading a cell's corners)."""
+
+    def __init__(self, cache: Cache, points, capacity: int = 64):
+        self.cache = cache
+        self.points = np.asarray(points, np.float64)
+        self.capacity = capacity
+        self._done: OrderedDict[int, list[Projection]] = OrderedDict()
+        self._known: dict[tuple, np.ndarray] = {}
+
+    def at(self, index: int) -> list[Projection]:
+        """Projections at one location, computed on first use."""
+        index = int(index)
+        hit = self._done.get(index)
+        if hit is not None:
+            self._done.move_to_end(index)
+            return hit
+        projector = self.cache.location(index)
+        known = self._known
+
+        def chunk(sel):
+            guesses = {l: g[sel] for l, g in morph.guesses_from(known, projector).items()} if known else None
+            return projector.project(self.points[sel], guesses)
+
+        projections = _in_parallel(chunk, np.arange(len(self.points)))
+        morph.remember(self._known, projections)
+        self._done[index] = projections
+        while len(self._done) > self.capacity:
+            self._done.popitem(last=False)
+        return projections
+
+    def corners(self, eye) -> list[tuple[float, int, list[Projection]]]:
+        """(weight, location index, projections) of the eye's cell corners."""
+        return [(w, i, self.at(i)) for i, w in _corners(self.cache.locate(eye))]
+
+    def morph(self, eye, min_weight: float = morph.MIN_WEIGHT) -> list[Projection]:
+        per_corner = [(w, self.cache.location(i).rays.eye, p) for w, i, p in self.corners(eye)]
+        return morph.combine(per_corner, eye, min_weight)
+
+
+# Work on fewer points than this stays on one thread; more is split over the cores (Embree and
+# numpy release the GIL, so threads scale).
+_PARALLEL_MIN = 20_000
+_POOL: ThreadPoolExecutor | None = None
+
+
+def _in_parallel(fn, items: np.ndarray) -> list[Projection]:
+    """``fn(items)`` computed on slices of ``items`` in threads, per-layer results joined."""
+    global _POOL
+    workers = min(os.cpu_count() or 1, 8)
+    if len(items) < _PARALLEL_MIN or workers == 1:
+        return fn(items)
+    if _POOL is None:
+        _POOL = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="reflmorph")
+    parts = list(_POOL.map(fn, np.array_split(items, workers)))
+    return [_join([p[k] for p in parts]) for k in range(len(parts[0]))]
+
+
+def _join(parts: list[Projection]) -> Projection:
+    first = parts[0]
+    cat = {f: (None if getattr(first, f) is None else np.concatenate([getattr(p, f) for p in parts]))
+           for f in ("valid", "reflection_point", "depth", "virtual_point", "pixel", "eye_jacobian", "path_gradient")}
+    return Projection(first.layer, **cat)
+
+
+def _corners(cell: CellLocation) -> list[tuple[int, float]]:
+    """Distinct corner locations with non-zero weight, heaviest first."""
+    weights: dict[int, float] = {}
+    for i, w in zip(cell.corners.tolist(), cell.weights.tolist()):
+        weights[i] = weights.get(i, 0.0) + w
+    return sorted(((i, w) for i, w in weights.items() if w > 1e-12), key=lambda x: -x[1])
+
+
+def load_cache(path, expect_inputs: str | None = None, resident: int = 32) -> Cache:
+    """Open a built cache folder. ``expect_inputs`` (an inputs hash) makes a stale cache an error."""
+    folder = Path(path)
+    manifest_path = folder / cachefile.MANIFEST
+    if not manifest_path.exists():
+        raise CacheError(f"no cache at {folder} ({cachefile.MANIFEST} is missing): build the cache first")
+    manifest = cachefile.read_json(manifest_path)
+    try:
+        grid = Grid.from_json(manifest["grid"])
+        entries = manifest["locations"]
+        BuildSettings.from_json(manifest["settings"])
+    except (KeyError, TypeError, ValueError) as e:
+        raise CorruptCacheError(f"{manifest_path} is incomplete ({e}); rebuild the cache") from e
+    if len(entries) != grid.count:
+        raise CacheError(f"the cache at {folder} holds {len(entries)} of {grid.count} locations; resume the build")
+    for e in entries:
+        f = folder / e["file"]
+        try:
+            size = os.path.getsize(f)
+        except OSError:
+            raise CorruptCacheError(f"cache file {f} is missing; resume the build to recreate it") from None
+        if "file_bytes" in e and size != e["file_bytes"]:
+            raise CorruptCacheError(f"cache file {f} has {size} bytes, the manifest says {e['file_bytes']}: "
+                                    "it is truncated or was replaced; rebuild the cache")
+    if expect_inputs is not None and expect_inputs != manifest["inputs"]:
+        raise StaleCacheError(f"the cache at {folder} was built for other reflectors, sampling grid or settings; rebuild it")
+    return Cache(folder, manifest, resident)

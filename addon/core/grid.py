@@ -1,0 +1,103 @@
+"""The regular 3D grid of sampling locations and how an eye finds its cell."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import InputError
+
+# Corner order of a cell: bit 0 = +x, bit 1 = +y, bit 2 = +z.
+CORNER_OFFSETS = np.array([[(c >> a) & 1 for a in range(3)] for c in range(8)], dtype=np.int64)
+
+
+@dataclass(frozen=True)
+class CellLocation:
+    """Where an eye sits in the grid."""
+
+    cell: tuple[int, int, int]  # lower corner node of the cell
+    corners: np.ndarray  # (8,) location indices, CORNER_OFFSETS order (repeated on flat axes)
+    weights: np.ndarray  # (8,) trilinear weights, sum 1
+    inside: bool  # False when the eye was clamped onto the grid
+
+
+@dataclass(frozen=True, eq=False)
+class Grid:
+    """Sampling locations on the nodes of a box ``lo``..``hi`` with ``shape`` nodes per axis.
+
+    An axis with one node holds it at the middle of ``lo``..``hi`` (a flat grid for a camera
+    that moves in a plane).
+    """
+
+    lo: np.ndarray
+    hi: np.ndarray
+    shape: tuple[int, int, int]
+
+    def __post_init__(self):
+        lo = np.asarray(self.lo, dtype=np.float64).reshape(-1)
+        hi = np.asarray(self.hi, dtype=np.float64).reshape(-1)
+        shape = tuple(int(n) for n in np.asarray(self.shape).reshape(-1))
+        if lo.shape != (3,) or hi.shape != (3,) or len(shape) != 3:
+            raise InputError("the grid needs lo and hi as 3 numbers each and a shape of 3 node counts")
+        if not (np.isfinite(lo).all() and np.isfinite(hi).all()):
+            raise InputError("the grid box has NaN or infinite corners")
+        if min(shape) < 1:
+            raise InputError(f"every grid axis needs at least one node, got shape {shape}")
+        for a in range(3):
+            if shape[a] > 1 and not hi[a] > lo[a]:
+                raise InputError(f"grid axis {'xyz'[a]} has {shape[a]} nodes but no extent (lo {lo[a]} >= hi {hi[a]})")
+        object.__setattr__(self, "lo", lo)
+        object.__setattr__(self, "hi", np.maximum(hi, lo))
+        object.__setattr__(self, "shape", shape)
+
+    @property
+    def count(self) -> int:
+        return int(np.prod(self.shape))
+
+    @property
+    def spacing(self) -> np.ndarray:
+        """Node spacing per axis (0 on an axis with one node)."""
+        n = np.asarray(self.shape)
+        return np.where(n > 1, (self.hi - self.lo) / np.maximum(n - 1, 1), 0.0)
+
+    def node(self, ijk) -> np.ndarray:
+        ijk = np.asarray(ijk, dtype=np.float64)
+        n = np.asarray(self.shape)
+        return np.where(n > 1, self.lo + ijk * self.spacing, (self.lo + self.hi) / 2)
+
+    def locations(self) -> np.ndarray:
+        """All sampling locations, ``(count, 3)``, index = i + nx * (j + ny * k)."""
+        return self.node(self.ijk(np.arange(self.count)))
+
+    def index(self, ijk) -> np.ndarray:
+        ijk = np.asarray(ijk, dtype=np.int64)
+        nx, ny, _ = self.shape
+        return ijk[..., 0] + nx * (ijk[..., 1] + ny * ijk[..., 2])
+
+    def ijk(self, index) -> np.ndarray:
+        index = np.asarray(index, dtype=np.int64)
+        nx, ny, _ = self.shape
+        return np.stack([index % nx, (index // nx) % ny, index // (nx * ny)], axis=-1)
+
+    def locate(self, eye) -> CellLocation:
+        """The cell that holds ``eye`` (clamped onto the grid when outside) and its weights."""
+        eye = np.asarray(eye, dtype=np.float64).reshape(3)
+        n = np.asarray(self.shape)
+        span = np.where(n > 1, self.hi - self.lo, 1.0)
+        f = np.where(n > 1, (eye - self.lo) / span * (n - 1), 0.0)
+        tol = 1e-9 * (n - 1)
+        inside = bool(np.all((f >= -tol) & (f <= (n - 1) + tol)))
+        f = np.clip(f, 0, n - 1)
+        cell = np.minimum(np.floor(f), np.maximum(n - 2, 0)).astype(np.int64)
+        frac = f - cell
+        ijk = np.minimum(cell + CORNER_OFFSETS, n - 1)
+        w = np.prod(np.where(CORNER_OFFSETS == 1, frac, 1 - frac), axis=1)
+        return CellLocation(tuple(int(c) for c in cell), self.index(ijk), w, inside)
+
+    def to_json(self) -> dict:
+        return {"lo": self.lo.tolist(), "hi": self.hi.tolist(), "shape": list(self.shape)}
+
+    @classmethod
+    def from_json(cls, d: dict) -> "Grid":
+        return cls(d["lo"], d["hi"], d["shape"])

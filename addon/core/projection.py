@@ -1,0 +1,268 @@
+"""Projection of points at one sampling location: where the reflector shows each point.
+
+For a point P and a layer, find continuous ray-map coordinates (ci, cj) and a distance t with
+    S(ci, cj) + t R(ci, cj) = P
+on the bilinear ray patches (patches.py): three equations, three unknowns, solved by Newton's
+method from the closest seed ray of P's octree leaf (or from a guess, e.g. the answer at a
+neighbouring location). The answer is exact up to the ray map's interpolation, not snapped to
+a ray. A point is valid in a layer when the solution lies on a valid patch of that layer and
+on the segment (between its start on the reflector and its end on the box or next mirror).
+
+For first-order layers the solver also returns how the reflection point moves with the eye,
+dA/dE, by implicit differentiation of the same equations (the mirror's normals are recovered
+from the stored rays): morph.py uses it to make the blend between locations exact to second
+order.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+from .location import LocationRays
+from .octree import RayOctree
+from .patches import PatchTable
+
+# Newton iterations at most, the largest step (in ray-map pixels) one may take, and the step
+# below which a point has converged and leaves the iteration.
+ITERATIONS = 8
+TRUST_PIXELS = 6.0
+CONVERGED_PIXELS = 1e-3
+# Converged when the point is this close to the solved ray, in ray-map pixels.
+RESIDUAL_PIXELS = 0.01
+
+
+@dataclass
+class Projection:
+    """One layer's answers for N points seen from one eye (a sampling location, or morphed)."""
+
+    layer: tuple[int, ...]
+    valid: np.ndarray  # (N,) bool
+    reflection_point: np.ndarray  # (N, 3) on the first reflector: where the eye sees the point
+    depth: np.ndarray  # (N,) path length from the eye to the point via the reflectors
+    virtual_point: np.ndarray  # (N, 3) eye + unit(reflection_point - eye) * depth
+    pixel: np.ndarray | None = None  # (N, 2) continuous ray-map coordinates (locations only)
+    eye_jacobian: np.ndarray | None = None  # (N, 3, 3) d reflection_point / d eye (locations only)
+    path_gradient: np.ndarray | None = None  # (N, 3) d (depth - |reflection_point - eye|) / d eye
+
+
+@dataclass
+class _Solution:
+    valid: np.ndarray
+    pixel: np.ndarray
+    reflection_point: np.ndarray
+    depth: np.ndarray
+    jacobian: np.ndarray
+    path_gradient: np.ndarray
+
+    @classmethod
+    def empty(cls, n):
+        return cls(np.zeros(n, bool), np.full((n, 2), np.nan), np.full((n, 3), np.nan), np.full(n, np.nan),
+                   np.zeros((n, 3, 3)), np.zeros((n, 3)))
+
+    def assign(self, idx, other: "_Solution"):
+        for f in fields(self):
+            getattr(self, f.name)[idx] = getattr(other, f.name)
+
+    def to_projection(self, layer, eye) -> Projection:
+        d = self.reflection_point - eye
+        unit = d / np.linalg.norm(d, axis=1, keepdims=True)
+        return Projection(layer, self.valid, self.reflection_point, self.depth, eye + unit * self.depth[:, None],
+                          self.pixel, self.jacobian, self.path_gradient)
+
+
+class LocationProjector:
+    """Everything needed to project points at one sampling location."""
+
+    def __init__(self, rays: LocationRays, octree: RayOctree):
+        self.rays = rays
+        self.octree = octree
+        self.patches = PatchTable.build(rays)
+        w = rays.size
+        flat = [np.concatenate([getattr(p, f).reshape(len(p.layer.ravel()), -1) for p in rays.planes])
+                for f in ("start", "length", "direction")] if rays.planes else [np.zeros((0, k)) for k in (3, 1, 3)]
+        t = octree.seeds.astype(np.int64)
+        # Seed segments component-major, for one gather per candidate: S.xyz, length, R.xyz.
+        self.seed_table = np.ascontiguousarray(np.concatenate([f[t] for f in flat], axis=1).T, dtype=np.float32)
+        self.seed_pixel = np.stack([(t % (w * w)) // w, t % w], axis=1).astype(np.float32)
+
+    @property
+    def layers(self) -> list[tuple[int, ...]]:
+        return self.rays.layers
+
+    def closest_seeds(self, points: np.ndarray, layer: int) -> tuple[np.ndarray, np.ndarray]:
+        """Per point, the closest seed segment of ``layer`` in its leaf: (seed ordinal or -1, distance)."""
+        leaves = self.octree.locate(points)
+        owner, seed = self.octree.candidates(leaves, layer)
+        rows = np.take(self.seed_table, seed, axis=1)
+        w = np.take(np.ascontiguousarray(np.asarray(points).T, dtype=np.float32), owner, axis=1) - rows[0:3]
+        t = np.minimum(np.maximum(_dot(w, rows[4:7]), 0.0), rows[3])
+        d = w - t * rows[4:7]
+        first, dist2 = segmented_argmin(_dot(d, d), owner, len(points))
+        best = np.where(first >= 0, seed[np.maximum(first, 0)], -1)
+        return best, np.sqrt(dist2)
+
+    def project(self, points, guesses: dict | None = None) -> list[Projection]:
+        """Project points in every layer of this location.
+
+        ``guesses`` maps a layer tuple to (N, 2) ray-map coordinates to start from (NaN = none);
+        points without a guess, or whose guess does not converge, start from the octree.
+        """
+        P = np.asarray(points, np.float64)
+        out = []
+        for l, layer in enumerate(self.layers):
+            start = np.full((len(P), 2), np.nan, np.float32)
+            if guesses is not None and layer in guesses:
+                start[:] = guesses[layer]
+            res = self._solve(P, l, start)
+            retry = np.nonzero(~res.valid & np.isfinite(start[:, 0]))[0]
+            if len(retry):
+                res.assign(retry, self._solve(P[retry], l, np.full((len(retry), 2), np.nan, np.float32)))
+            out.append(res.to_projection(layer, self.rays.eye))
+        return out
+
+    def _solve(self, P, l, start) -> _Solution:
+        need = np.nonzero(np.isnan(start[:, 0]))[0]
+        if len(need):
+            seed, _ = self.closest_seeds(P[need], l)
+            start = start.copy()
+            start[need[seed >= 0]] = self.seed_pixel[seed[seed >= 0]]
+        sol = _Solution.empty(len(P))
+        run = np.nonzero(np.isfinite(start[:, 0]))[0]
+        if len(run):
+            first = self.layers.index((self.layers[l][0],))
+            sol.assign(run, newton(self.patches, l, first, P[run], start[run], self.rays.eye))
+        return sol
+
+
+def segmented_argmin(values: np.ndarray, owner: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """For ragged groups (``owner`` ascending), the index of each group's minimum and the minimum."""
+    counts = np.bincount(owner, minlength=n)
+    starts = np.cumsum(counts) - counts
+    has = counts > 0
+    mins = np.full(n, np.inf, values.dtype if len(values) else np.float64)
+    first = np.full(n, -1, np.int64)
+    if has.any():
+        mins[has] = np.minimum.reduceat(values, starts[has])
+        idx = np.where(values <= mins[owner], np.arange(len(values)), len(values))
+        first[has] = np.minimum.reduceat(idx, starts[has])
+    return first, mins
+
+
+def _patch(hot, cell, fu, fv):
+    """S, dS/du, dS/dv, R, dR/du, dR/dv at offsets (fu, fv) of cells, each (3, n)."""
+    c = np.take(hot, cell, axis=1)
+    uv = fu * fv
+    S = c[0:3] + c[3:6] * fu + c[6:9] * fv + c[9:12] * uv
+    R = c[12:15] + c[15:18] * fu + c[18:21] * fv + c[21:24] * uv
+    return S, c[3:6] + c[9:12] * fv, c[6:9] + c[9:12] * fu, R, c[15:18] + c[21:24] * fv, c[18:21] + c[21:24] * fu
+
+
+def _scalar_patch(aux, row, cell, fu, fv):
+    c = np.take(aux[row: row + 4], cell, axis=1)
+    return c[0] + c[1] * fu + c[2] * fv + c[3] * (fu * fv)
+
+
+def _cell(table: PatchTable, layer: int, ci, cj):
+    n = table.size - 1
+    i0 = np.clip(np.floor(ci), 0, n - 1)
+    j0 = np.clip(np.floor(cj), 0, n - 1)
+    cell = layer * n * n + i0.astype(np.int64) * n + j0.astype(np.int64)
+    return cell, ci - i0, cj - j0
+
+
+def _dot(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def _cross(a, b):
+    return np.stack([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
+def newton(table: PatchTable, layer: int, first_layer: int, P, start, eye) -> _Solution:
+    """Solve S(ci, cj) + t R(ci, cj) = P on one layer's patches from ``start`` (n, 2).
+
+    ``first_layer`` is the first-bounce layer of the same map, which gives the reflection point.
+    Vectors are component-major (3, n) throughout: that layout makes the solver ~5x faster.
+    """
+    P32 = np.ascontiguousarray(P.T, dtype=np.float32)
+    ci = start[:, 0].astype(np.float32)
+    cj = start[:, 1].astype(np.float32)
+    cell, fu, fv = _cell(table, layer, ci, cj)
+    S, _, _, R, _, _ = _patch(table.hot, cell, fu, fv)
+    t = _dot(P32 - S, R) / _dot(R, R)
+    with np.errstate(all="ignore"):
+        # Iterate on the points still moving only: from a neighbour's answer most converge in two.
+        act = np.arange(len(t))
+        for _ in range(ITERATIONS):
+            a_ci, a_cj, a_t = ci[act], cj[act], t[act]
+            cell, fu, fv = _cell(table, layer, a_ci, a_cj)
+            S, Su, Sv, R, Ru, Rv = _patch(table.hot, cell, fu, fv)
+            F = np.take(P32, act, axis=1) - S - a_t * R  # right-hand side: J x = P - (S + t R)
+            du, dv, dt = _solve3(Su + a_t * Ru, Sv + a_t * Rv, R, F)
+            big = np.maximum(np.abs(du), np.abs(dv))
+            scale = np.minimum(1.0, TRUST_PIXELS / big)
+            # A step into data that is not there (NaN) leaves the point where it was.
+            ok = np.isfinite(scale)
+            ci[act] = np.where(ok, a_ci + du * scale, a_ci)
+            cj[act] = np.where(ok, a_cj + dv * scale, a_cj)
+            t[act] = np.where(ok, a_t + dt * scale, a_t)
+            act = act[ok & (big > CONVERGED_PIXELS)]
+            if len(act) == 0:
+                break
+        cell, fu, fv = _cell(table, layer, ci, cj)
+        S, Su, Sv, R, Ru, Rv = _patch(table.hot, cell, fu, fv)
+        F = P32 - S - t * R
+        Ju, Jv = Su + t * Ru, Sv + t * Rv
+        footprint = np.sqrt(np.minimum(_dot(Ju, Ju), _dot(Jv, Jv)))
+        along = t * np.sqrt(_dot(R, R))
+        length = _scalar_patch(table.aux, 4, cell, fu, fv)
+        inside = (fu >= -1e-4) & (fu <= 1 + 1e-4) & (fv >= -1e-4) & (fv <= 1 + 1e-4)
+        valid = (table.valid[cell] & inside & (np.sqrt(_dot(F, F)) <= RESIDUAL_PIXELS * footprint)
+                 & (along >= -footprint) & (along <= length + footprint))
+        if layer == first_layer:
+            A = S
+            jac = _eye_jacobian(Su, Sv, Ju, Jv, R, t, S, eye)
+            # The path on from A is |P - A|: it shortens along the unit ray for A's motion.
+            ray = R / np.sqrt(_dot(R, R))
+            grad = -np.einsum("in,ikn->kn", ray, jac)
+        else:
+            A = _patch(table.hot, cell + (first_layer - layer) * table.cells_per_layer, fu, fv)[0]
+            jac = np.zeros((3, 3, len(t)), np.float32)  # not modelled beyond the first bounce
+            grad = np.zeros((3, len(t)), np.float32)
+        depth = _scalar_patch(table.aux, 0, cell, fu, fv) + along
+        valid &= np.isfinite(depth) & np.isfinite(A).all(axis=0) & np.isfinite(jac).all(axis=(0, 1))
+    return _Solution(valid, np.stack([ci, cj], axis=1).astype(np.float64), A.T.astype(np.float64),
+                     depth.astype(np.float64), np.nan_to_num(jac.transpose(2, 0, 1)).astype(np.float64),
+                     np.nan_to_num(grad.T).astype(np.float64))
+
+
+def _solve3(a, b, c, y):
+    """x with x0 a + x1 b + x2 c = y, by Cramer's rule (columns (3, n))."""
+    bc = _cross(b, c)
+    det = _dot(a, bc)
+    return _dot(y, bc) / det, _dot(a, _cross(y, c)) / det, _dot(a, _cross(b, y)) / det
+
+
+def _eye_jacobian(Su, Sv, Ju, Jv, R, t, A, eye):
+    """d A / d eye, (3, 3, n): row i, column k = d A_i / d eye_k.
+
+    Moving the eye turns the incoming direction d at each mirror point, so the reflected
+    direction changes by dR = (I - 2 N N^T) dd with dd = -(I - d d^T) dE / |A - E|; keeping
+    S + t R = P then moves (ci, cj, t) by J^-1 (t M dE), J the Newton Jacobian.
+    """
+    to = A - eye.astype(np.float32)[:, None]
+    dist = np.sqrt(_dot(to, to))
+    d = to / dist
+    n = R / np.sqrt(_dot(R, R)) - d
+    n = n / np.sqrt(_dot(n, n))
+    out = np.empty((3, 3, len(t)), np.float32)
+    for k in range(3):
+        ek = np.zeros((3, 1), np.float32)
+        ek[k] = 1.0
+        q = ek - d * d[k]  # (I - d d^T) e_k
+        q = q - 2 * n * _dot(n, q)  # (I - 2 n n^T) q
+        du, dv, _ = _solve3(Ju, Jv, R, q * (t / dist))
+        out[:, k] = Su * du + Sv * dv
+    return out
