@@ -28,7 +28,8 @@ def main(out: Path = Path("out")) -> int:
 
     cache = build_cache([scene.mirror()], [], scene.grid(), BuildSettings(), path, box=scene.box, progress=progress)
     s = cache.stats
-    print(f"\n  {s['seconds_per_location']:.2f} s and {s['bytes_per_location'] / 1e6:.2f} MB per location, "
+    timing = "kept from an earlier run" if s["seconds_per_location"] is None else f"{s['seconds_per_location']:.2f} s"
+    print(f"\n  {timing}, {s['bytes_per_location'] / 1e6:.2f} MB per location, "
           f"{s['rays_per_leaf_avg']:.1f} rays per leaf on average (max {s['rays_per_leaf_max']})")
     points = scene.points(50_000)
     print(f"\nReflection error of {len(points)} points 1.5-4 radii from the mirror, pixels at 1920x1080:")

@@ -137,17 +137,17 @@ class _Scene:
         self.primary = [Tracer([m]) for m in reflectors]
         self.secondary = Tracer(reflectors)
 
-    def build_location(self, eye) -> tuple[dict[str, np.ndarray], dict]:
+    def build_location(self, eye) -> tuple[dict[str, np.ndarray], dict, float]:
+        """Arrays and stats of one location (a pure function of the inputs) and seconds taken."""
         t0 = time.perf_counter()
         s = self.settings
         rays = trace_location(eye, self.reflectors, self.primary, self.secondary, self.box, s.ray_map, s.bounces)
-        t1 = time.perf_counter()
         octree = RayOctree.build(rays, self.box, s.seed_stride, s.octree_depth, s.max_extra_depth, s.max_leaf_rays)
-        t2 = time.perf_counter()
+        seconds = time.perf_counter() - t0
         arrays = {**rays.to_arrays(), **octree.to_arrays()}
-        stats = {**octree.stats(), "trace_seconds": t1 - t0, "octree_seconds": t2 - t1,
-                 "layers": [list(l) for l in rays.layers], "bytes": int(sum(a.nbytes for a in arrays.values()))}
-        return arrays, stats
+        stats = {**octree.stats(), "layers": [list(l) for l in rays.layers],
+                 "bytes": int(sum(a.nbytes for a in arrays.values()))}
+        return arrays, stats, seconds
 
 
 ProgressFn = Callable[[int, int, float], None]
@@ -200,9 +200,9 @@ def build_cache(reflectors: list[Mesh], occluders: list[Mesh] | None = None, gri
         progress(done, total, float("nan"))
 
     def one(k):
-        arrays, st = scene.build_location(locations[k])
+        arrays, st, seconds = scene.build_location(locations[k])
         cachefile.write_location(folder / cachefile.location_name(k), arrays, {"index": k, "inputs": digest, "stats": st})
-        return k, st
+        return k, {**st, "seconds": seconds}
 
     cancelled = False
     with ThreadPoolExecutor(max_workers=workers) as pool:
@@ -228,21 +228,18 @@ def build_cache(reflectors: list[Mesh], occluders: list[Mesh] | None = None, gri
                 rate = (time.perf_counter() - start) / max(built, 1)
                 progress(done, total, rate * (total - done))
     record = _manifest(folder, grid, settings, box, reflectors, digest, stats)
-    if shard is not None:
-        cachefile.write_json(folder / cachefile.shard_name(*shard), record)
+    # A cancelled build still records what it has, so a reader can say how far it got.
+    cachefile.write_json(folder / (cachefile.shard_name(*shard) if shard else cachefile.MANIFEST), record)
     if cancelled:
         raise BuildCancelled(f"build cancelled after {done} of {total} locations; they are kept and a new build resumes")
-    if shard is not None:
-        return None
-    cachefile.write_json(folder / cachefile.MANIFEST, record)
-    return load_cache(folder)
+    return None if shard else load_cache(folder)
 
 
 def _manifest(folder, grid, settings, box, reflectors, digest, stats: dict[int, dict]) -> dict:
     entries = [{"index": k, "file": cachefile.location_name(k), "bytes": stats[k]["bytes"], "layers": stats[k]["layers"],
                 "file_bytes": os.path.getsize(folder / cachefile.location_name(k)),
                 "rays_per_leaf_avg": stats[k]["rays_per_leaf_avg"], "rays_per_leaf_max": stats[k]["rays_per_leaf_max"],
-                "seconds": stats[k]["trace_seconds"] + stats[k]["octree_seconds"]} for k in sorted(stats)]
+                "seconds": stats[k].get("seconds")} for k in sorted(stats)]
     return {
         "format": cachefile.FORMAT,
         "version": cachefile.VERSION,
@@ -258,13 +255,19 @@ def _manifest(folder, grid, settings, box, reflectors, digest, stats: dict[int, 
 
 def _summary(entries: list[dict]) -> dict:
     if not entries:
-        return {"bytes_per_location": 0.0, "rays_per_leaf_avg": 0.0, "rays_per_leaf_max": 0, "seconds_per_location": 0.0}
+        return {"bytes_per_location": 0.0, "rays_per_leaf_avg": 0.0, "rays_per_leaf_max": 0, "seconds_per_location": None}
     return {
         "bytes_per_location": float(np.mean([e["bytes"] for e in entries])),
         "rays_per_leaf_avg": float(np.mean([e["rays_per_leaf_avg"] for e in entries])),
         "rays_per_leaf_max": int(max(e["rays_per_leaf_max"] for e in entries)),
-        "seconds_per_location": float(np.mean([e["seconds"] for e in entries])),
+        "seconds_per_location": _mean_time(entries),
     }
+
+
+def _mean_time(entries) -> float | None:
+    """Mean build time of the locations built by this run (kept ones have no time)."""
+    timed = [e["seconds"] for e in entries if e["seconds"] is not None]
+    return float(np.mean(timed)) if timed else None
 
 
 def merge_shards(path):

@@ -100,7 +100,8 @@ class LocationProjector:
         t = np.minimum(np.maximum(_dot(w, rows[4:7]), 0.0), rows[3])
         d = w - t * rows[4:7]
         first, dist2 = segmented_argmin(_dot(d, d), owner, len(points))
-        best = np.where(first >= 0, seed[np.maximum(first, 0)], -1)
+        best = np.full(len(points), -1, np.int64)
+        best[first >= 0] = seed[first[first >= 0]]
         return best, np.sqrt(dist2)
 
     def project(self, points, guesses: dict | None = None) -> list[Projection]:

@@ -26,7 +26,7 @@ class BuildSettings:
     ray_map: int = 256
     octree_depth: int = 5
     bounces: int = 1
-    seed_stride: int = 4
+    seed_stride: int = 8
     max_leaf_rays: int = 12
     max_extra_depth: int = 3
 
