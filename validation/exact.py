@@ -96,3 +96,45 @@ def environment_map_reflection(centre, radius, eye, points) -> tuple[np.ndarray,
     u = np.asarray(points, np.float64) - c
     far = c + u / np.linalg.norm(u, axis=1, keepdims=True) * 1e6 * radius
     return sphere_reflection(c, radius, eye, far)
+
+
+def ray_sphere(origins, directions, centre, radius) -> np.ndarray:
+    """Nearest positive hit distance of rays with a sphere (inf on a miss); directions unit."""
+    oc = origins - np.asarray(centre, np.float64)
+    b = np.einsum("nd,nd->n", oc, directions)
+    c = np.einsum("nd,nd->n", oc, oc) - radius * radius
+    disc = b * b - c
+    root = np.sqrt(np.maximum(disc, 0.0))
+    t = np.where(-b - root > 1e-9, -b - root, -b + root)
+    return np.where((disc >= 0) & (t > 1e-9), t, np.inf)
+
+
+def trace_reflection(origins, directions, mirror, balls) -> np.ndarray:
+    """Ray-trace an analytic mirror and coloured balls: per ray, the index of the ball seen in
+    the mirror (-1: none, -2: the ray misses the mirror). ``mirror`` is ("sphere", centre,
+    radius) or ("rect", centre, normal, u_half_axis, v_half_axis); ``balls`` are (centre, radius)."""
+    o = np.asarray(origins, np.float64)
+    d = np.asarray(directions, np.float64)
+    if mirror[0] == "sphere":
+        _, c, r = mirror
+        t = ray_sphere(o, d, c, r)
+        hit = np.isfinite(t)
+        p = o + np.where(hit, t, 0)[:, None] * d
+        n = (p - c) / r
+    else:
+        _, c, n0, u, v = (np.asarray(x, np.float64) if i else x for i, x in enumerate(mirror))
+        n = np.broadcast_to(n0 / np.linalg.norm(n0), d.shape)
+        denom = d @ n[0]
+        t = ((c - o) @ n[0]) / np.where(np.abs(denom) > 1e-12, denom, np.nan)
+        p = o + np.nan_to_num(t)[:, None] * d
+        q = p - c
+        hit = (t > 0) & (np.abs(q @ u) <= u @ u) & (np.abs(q @ v) <= v @ v)
+    r_dir = d - 2 * np.einsum("nd,nd->n", d, n)[:, None] * n
+    best = np.full(len(o), np.inf)
+    label = np.where(hit, -1, -2)
+    for k, (bc, br) in enumerate(balls):
+        tb = ray_sphere(p + 1e-9 * r_dir, r_dir, bc, br)
+        closer = hit & (tb < best)
+        best = np.where(closer, tb, best)
+        label = np.where(closer, k, label)
+    return label

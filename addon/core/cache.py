@@ -138,6 +138,11 @@ class StaticPoints:
         """(weight, location index, projections) of the eye's cell corners."""
         return [(w, i, self.at(i)) for i, w in _corners(self.cache.locate(eye))]
 
+    def cell(self, cell: CellLocation) -> dict[int, list[Projection]]:
+        """Projections at all of a cell's corners, whatever the eye's weights (the GPU blends
+        them as the eye moves inside the cell)."""
+        return {i: self.at(i) for i in dict.fromkeys(cell.corners.tolist())}
+
     def morph(self, eye, min_weight: float = morph.MIN_WEIGHT) -> list[Projection]:
         per_corner = [(w, self.cache.location(i).rays.eye, p) for w, i, p in self.corners(eye)]
         return morph.combine(per_corner, eye, min_weight)
@@ -164,7 +169,7 @@ def _in_parallel(fn, items: np.ndarray) -> list[Projection]:
 def _join(parts: list[Projection]) -> Projection:
     first = parts[0]
     cat = {f: (None if getattr(first, f) is None else np.concatenate([getattr(p, f) for p in parts]))
-           for f in ("valid", "reflection_point", "depth", "virtual_point", "pixel", "eye_jacobian", "path_gradient")}
+           for f in ("valid", "reflection_point", "depth", "virtual_point", "pixel", "eye_jacobian", "path_gradient", "footprint")}
     return Projection(first.layer, **cat)
 
 

@@ -74,6 +74,9 @@ def combine(per_corner: list[tuple[float, np.ndarray, list[Projection]]], eye, m
             if p.eye_jacobian is not None:
                 a[3] += wv[:, None] * np.where(p.valid[:, None], p.eye_jacobian @ offset, 0.0)
                 a[4] += wv * np.where(p.valid, p.path_gradient @ offset, 0.0)
+    # Ray-map pixels at the heaviest corner (all of a triangle's vertices in one map) let the
+    # caller find triangles that straddle a fold or a silhouette.
+    pixels = {p.layer: np.where(p.valid[:, None], p.pixel, np.nan) for p in per_corner[0][2] if p.pixel is not None}
     out = []
     for layer, (wsum, A, after, step, after_step) in acc.items():
         valid = wsum >= min_weight * total
@@ -86,5 +89,5 @@ def combine(per_corner: list[tuple[float, np.ndarray, list[Projection]]], eye, m
         dist = np.linalg.norm(to_A, axis=1)
         depth = np.where(valid, dist + (after + half * after_step) / safe, np.nan)
         virtual = eye + to_A / np.where(valid, dist, 1.0)[:, None] * depth[:, None]
-        out.append(Projection(layer, valid, A, depth, virtual))
+        out.append(Projection(layer, valid, A, depth, virtual, pixels.get(layer)))
     return out

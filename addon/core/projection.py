@@ -45,6 +45,7 @@ class Projection:
     pixel: np.ndarray | None = None  # (N, 2) continuous ray-map coordinates (locations only)
     eye_jacobian: np.ndarray | None = None  # (N, 3, 3) d reflection_point / d eye (locations only)
     path_gradient: np.ndarray | None = None  # (N, 3) d (depth - |reflection_point - eye|) / d eye
+    footprint: np.ndarray | None = None  # (N,) distance between neighbouring rays at the point
 
 
 @dataclass
@@ -55,11 +56,12 @@ class _Solution:
     depth: np.ndarray
     jacobian: np.ndarray
     path_gradient: np.ndarray
+    footprint: np.ndarray
 
     @classmethod
     def empty(cls, n):
         return cls(np.zeros(n, bool), np.full((n, 2), np.nan), np.full((n, 3), np.nan), np.full(n, np.nan),
-                   np.zeros((n, 3, 3)), np.zeros((n, 3)))
+                   np.zeros((n, 3, 3)), np.zeros((n, 3)), np.full(n, np.nan))
 
     def assign(self, idx, other: "_Solution"):
         for f in fields(self):
@@ -69,7 +71,7 @@ class _Solution:
         d = self.reflection_point - eye
         unit = d / np.linalg.norm(d, axis=1, keepdims=True)
         return Projection(layer, self.valid, self.reflection_point, self.depth, eye + unit * self.depth[:, None],
-                          self.pixel, self.jacobian, self.path_gradient)
+                          self.pixel, self.jacobian, self.path_gradient, self.footprint)
 
 
 class LocationProjector:
@@ -236,7 +238,7 @@ def newton(table: PatchTable, layer: int, first_layer: int, P, start, eye) -> _S
         valid &= np.isfinite(depth) & np.isfinite(A).all(axis=0) & np.isfinite(jac).all(axis=(0, 1))
     return _Solution(valid, np.stack([ci, cj], axis=1).astype(np.float64), A.T.astype(np.float64),
                      depth.astype(np.float64), np.nan_to_num(jac.transpose(2, 0, 1)).astype(np.float64),
-                     np.nan_to_num(grad.T).astype(np.float64))
+                     np.nan_to_num(grad.T).astype(np.float64), footprint.astype(np.float64))
 
 
 def _solve3(a, b, c, y):

@@ -1,0 +1,203 @@
+"""The add-on's shaders, declared through GPUShaderCreateInfo (the only way Blender 5 accepts,
+and what the Vulkan and Metal backends need too).
+
+Reflected triangles come in two kinds:
+- VIRTUAL: the vertex position is the virtual point, computed on the CPU;
+- BLEND: the vertex shader blends the eye's 8 cell-corner projections, fetched from a texture
+  by vertex index (static geometry: the texture changes only when the eye changes cell).
+Every reflection fragment is kept only where its first reflector is the visible one (the id
+pass), and drops out where any vertex of its triangle is not seen in that layer.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import gpu
+
+# Output modes of the colour shaders: shaded colour, or the world position of the surface point
+# (for measuring against ray-traced ground truth).
+SHADED, POSITION = 0, 1
+# Corner data texture: this many texels per row; 4 texels per (vertex, corner).
+CORNER_TEXTURE_WIDTH = 4096
+TEXELS_PER_CORNER = 4
+
+_SHADING = """
+vec4 shade(vec3 normal, vec2 uv, vec3 world)
+{
+  if (output_mode == 1) {
+    return vec4(world, 1.0);
+  }
+  vec4 base = colour;
+  if (use_image != 0) {
+    base *= texture(image, uv);
+  }
+  vec3 n = normalize(normal);
+  float lambert = abs(dot(n, light_dir.xyz));
+  return vec4(base.rgb * (light_dir.w + (1.0 - light_dir.w) * lambert), 1.0);
+}
+"""
+
+
+def _common_colour(info):
+    info.push_constant("VEC4", "colour")
+    info.push_constant("VEC4", "light_dir")  # xyz: towards the light, w: ambient share
+    info.push_constant("INT", "output_mode")
+    info.push_constant("INT", "use_image")
+    info.sampler(0, "FLOAT_2D", "image")
+    info.fragment_out(0, "VEC4", "out_colour")
+
+
+def _interface(name, extra=()):
+    iface = gpu.types.GPUStageInterfaceInfo(name)
+    iface.smooth("VEC3", "v_normal")
+    iface.smooth("VEC2", "v_uv")
+    iface.smooth("VEC3", "v_world")
+    for kind, n in extra:
+        getattr(iface, kind)("FLOAT", n)
+    return iface
+
+
+@lru_cache(maxsize=None)
+def diffuse() -> gpu.types.GPUShader:
+    """Ordinary objects, simply shaded (the offscreen render's own scene pass)."""
+    info = gpu.types.GPUShaderCreateInfo()
+    info.vertex_in(0, "VEC3", "pos")
+    info.vertex_in(1, "VEC3", "nor")
+    info.vertex_in(2, "VEC2", "uv")
+    info.push_constant("MAT4", "view_proj")
+    _common_colour(info)
+    info.vertex_out(_interface("reflmorph_diffuse_iface"))
+    info.vertex_source("void main() { v_normal = nor; v_uv = uv; v_world = pos; gl_Position = view_proj * vec4(pos, 1.0); }")
+    info.fragment_source(_SHADING + "void main() { out_colour = shade(v_normal, v_uv, v_world); }")
+    return gpu.shader.create_from_info(info)
+
+
+@lru_cache(maxsize=None)
+def reflector_id() -> gpu.types.GPUShader:
+    """Reflector meshes into the id buffer: which reflector each pixel shows (0 = none)."""
+    info = gpu.types.GPUShaderCreateInfo()
+    info.vertex_in(0, "VEC3", "pos")
+    info.push_constant("MAT4", "view_proj")
+    info.push_constant("FLOAT", "reflector")
+    info.fragment_out(0, "VEC4", "out_id")
+    info.vertex_source("void main() { gl_Position = view_proj * vec4(pos, 1.0); }")
+    info.fragment_source("void main() { out_id = vec4(reflector + 1.0, 0.0, 0.0, 1.0); }")
+    return gpu.shader.create_from_info(info)
+
+
+_MASK = """
+void keep_on_reflector()
+{
+  if (v_drop > 0.5) {
+    discard;
+  }
+  float shown = texelFetch(ids, ivec2(gl_FragCoord.xy), 0).r - 1.0;
+  if (abs(shown - reflector) > 0.25) {
+    discard;
+  }
+}
+"""
+
+
+def _reflected_info(kind: str):
+    info = gpu.types.GPUShaderCreateInfo()
+    info.vertex_in(0, "VEC3", "pos")
+    info.vertex_in(1, "VEC3", "nor")
+    info.vertex_in(2, "VEC2", "uv")
+    info.push_constant("MAT4", "view_proj")
+    info.push_constant("FLOAT", "reflector")
+    _common_colour(info)
+    info.sampler(1, "FLOAT_2D", "ids")
+    info.vertex_out(_interface(f"reflmorph_{kind}_iface", [("no_perspective", "v_drop")]))
+    info.fragment_source(_SHADING + _MASK + "void main() { keep_on_reflector(); out_colour = shade(v_normal, v_uv, v_world); }")
+    return info
+
+
+@lru_cache(maxsize=None)
+def reflected_virtual() -> gpu.types.GPUShader:
+    """Reflected triangles whose vertices are virtual points already (``world``: the original
+    surface point; ``drop``: 1 where the vertex is not seen in this layer)."""
+    info = _reflected_info("virtual")
+    info.vertex_in(3, "VEC3", "world")
+    info.vertex_in(4, "FLOAT", "drop")
+    info.vertex_source("""
+void main() {
+  v_normal = nor; v_uv = uv; v_world = world; v_drop = drop * 1.0e6;
+  gl_Position = view_proj * vec4(pos, 1.0);
+}""")
+    return gpu.shader.create_from_info(info)
+
+
+@lru_cache(maxsize=None)
+def reflected_blend() -> gpu.types.GPUShader:
+    """Static reflected triangles: ``pos`` is the world position; the virtual point is blended
+    from the 8 corner projections in ``corners`` exactly as morph.combine does on the CPU."""
+    info = _reflected_info("blend")
+    info.sampler(2, "FLOAT_2D", "corners")
+    # Per frame: corner_eye xyz = each corner's location, w = its weight; eye w = the least
+    # weight share that shows a vertex. A uniform buffer: push constants stay under 128 bytes.
+    info.typedef_source("struct BlendParams { vec4 corner_eye[8]; vec4 eye; };")
+    info.uniform_buf(0, "BlendParams", "blend")
+    info.define("WIDTH", str(CORNER_TEXTURE_WIDTH))
+    info.define("PER_CORNER", str(TEXELS_PER_CORNER))
+    info.vertex_source("""
+vec4 fetch(int texel) { return texelFetch(corners, ivec2(texel % WIDTH, texel / WIDTH), 0); }
+
+void main() {
+  v_normal = nor; v_uv = uv; v_world = pos;
+  float wsum = 0.0, after = 0.0, after_step = 0.0;
+  vec3 A = vec3(0.0), step = vec3(0.0);
+  for (int c = 0; c < 8; c++) {
+    float w = blend.corner_eye[c].w;
+    if (w <= 0.0) {
+      continue;
+    }
+    int base = (gl_VertexID * 8 + c) * PER_CORNER;
+    vec4 t0 = fetch(base);
+    if (t0.w < 0.0) {
+      continue;  /* not seen from this corner */
+    }
+    vec4 t1 = fetch(base + 1), t2 = fetch(base + 2), t3 = fetch(base + 3);
+    /* J[i][k] = dA_i / deye_k, stored row by row after the path gradient. */
+    mat3 J = mat3(vec3(t1.w, t2.z, t3.y), vec3(t2.x, t2.w, t3.z), vec3(t2.y, t3.x, t3.w));
+    vec3 off = blend.eye.xyz - blend.corner_eye[c].xyz;
+    wsum += w;
+    A += w * t0.xyz;
+    after += w * t0.w;
+    step += w * (J * off);
+    after_step += w * dot(t1.xyz, off);
+  }
+  if (wsum < blend.eye.w || wsum <= 0.0) {
+    v_drop = 1.0e6;
+    gl_Position = vec4(0.0, 0.0, 2.0, 1.0);  /* clipped: the fragment test drops the rest */
+    return;
+  }
+  float half_step = wsum >= 0.999999 ? 0.5 : 1.0;
+  A = (A + half_step * step) / wsum;
+  after = (after + half_step * after_step) / wsum;
+  vec3 to = A - blend.eye.xyz;
+  float dist = length(to);
+  vec3 virtual_point = blend.eye.xyz + to * ((dist + after) / dist);
+  v_drop = 0.0;
+  gl_Position = view_proj * vec4(virtual_point, 1.0);
+}""")
+    return gpu.shader.create_from_info(info)
+
+
+@lru_cache(maxsize=None)
+def mirror() -> gpu.types.GPUShader:
+    """Reflectors in the final image: each pixel shows what the reflection pass drew there."""
+    info = gpu.types.GPUShaderCreateInfo()
+    info.vertex_in(0, "VEC3", "pos")
+    info.push_constant("MAT4", "view_proj")
+    info.push_constant("VEC4", "tint")  # the mirror's colour; w = 0 passes values through unchanged
+    info.sampler(0, "FLOAT_2D", "reflection")
+    info.fragment_out(0, "VEC4", "out_colour")
+    info.vertex_source("void main() { gl_Position = view_proj * vec4(pos, 1.0); }")
+    info.fragment_source("""
+void main() {
+  vec4 r = texelFetch(reflection, ivec2(gl_FragCoord.xy), 0);
+  out_colour = tint.w > 0.0 ? vec4(r.rgb * tint.rgb, 1.0) : r;
+}""")
+    return gpu.shader.create_from_info(info)

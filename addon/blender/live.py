@@ -1,0 +1,160 @@
+"""Live Reflections: a POST_VIEW draw handler that morphs and draws every redraw, and the
+handlers that keep it in step with the scene (edits, undo, file load, unregister)."""
+
+from __future__ import annotations
+
+import traceback
+
+import bpy
+import numpy as np
+
+from ..core import ReflMorphError, load_cache
+from . import scene as scn
+from . import status
+from .view import ReflectionView
+
+
+class Session:
+    def __init__(self, context):
+        inputs = scn.build_inputs(context)
+        self.cache = load_cache(scn.cache_path(), expect_inputs=inputs.inputs_hash)
+        self.view = ReflectionView(context, self.cache)
+        self.handle = bpy.types.SpaceView3D.draw_handler_add(_draw, (), "WINDOW", "POST_VIEW")
+        self.message = "CPU path: static vertices morphed once per cell, moving ones every frame"
+        self.dirty_static = False
+        self.dirty_moving: set[str] = set()
+        self.paused = ""
+
+    def close(self):
+        if self.handle is not None:
+            bpy.types.SpaceView3D.draw_handler_remove(self.handle, "WINDOW")
+            self.handle = None
+
+
+_session: Session | None = None
+
+
+def session() -> Session | None:
+    return _session
+
+
+def start(context) -> str:
+    """Turn the overlay on; raises ReflMorphError with what to do when it cannot."""
+    global _session
+    stop(context)
+    _session = Session(context)
+    context.scene.reflmorph.live = True
+    _redraw()
+    return _session.message
+
+
+def stop(context=None, reason: str = ""):
+    global _session
+    if _session is not None:
+        _session.close()
+        _session = None
+        if reason:
+            print(f"Reflection Morphing: live reflections turned off: {reason}")
+    scene = (context or bpy.context).scene
+    if scene is not None and hasattr(scene, "reflmorph"):
+        scene.reflmorph.live = False
+        scene.reflmorph.status = reason
+    _redraw()
+
+
+def _redraw():
+    wm = bpy.context.window_manager
+    for window in (wm.windows if wm else []):
+        for area in window.screen.areas:
+            if area.type in {"VIEW_3D", "PROPERTIES"}:
+                area.tag_redraw()
+
+
+def _draw():
+    s = _session
+    if s is None or s.paused:
+        return
+    ctx = bpy.context
+    rv3d, region = ctx.region_data, ctx.region
+    if rv3d is None or region is None or not rv3d.is_perspective:
+        return  # orthographic views have no eye point; the panel says so
+    try:
+        if s.dirty_static or s.dirty_moving:
+            _refresh(ctx, s)
+        eye = np.array(rv3d.view_matrix.inverted().translation)
+        s.view.draw(np.array(rv3d.perspective_matrix), (region.width, region.height), eye, ctx.scene.objects)
+    except Exception as e:  # a draw callback must never spam: report once, then switch off
+        traceback.print_exc()
+        s.paused = f"{type(e).__name__}: {e}"
+        # Removing a draw handler from inside it is not safe: do it right after.
+        bpy.app.timers.register(_stop_paused, first_interval=0.0)
+
+
+def _stop_paused():
+    if _session is not None and _session.paused:
+        stop(None, _session.paused)
+
+
+def _refresh(context, s: Session):
+    if s.dirty_static:
+        s.view = ReflectionView(context, s.cache)
+    else:
+        s.view.refresh_moving(context, s.dirty_moving)
+    s.dirty_static = False
+    s.dirty_moving.clear()
+
+
+@bpy.app.handlers.persistent
+def on_depsgraph_update(scene, depsgraph):
+    """Edits: a reflector changed -> the cache is stale (pause); a static object changed ->
+    re-project it; a moving object deformed -> rebuild it (a pure move needs nothing)."""
+    touched_reflector = False
+    s = _session
+    for update in depsgraph.updates:
+        ob = update.id.original if isinstance(update.id, bpy.types.Object) else None
+        if ob is None:
+            if isinstance(update.id, bpy.types.Scene):
+                status.touch()
+            continue
+        if scn.is_reflector(ob) or ob == scene.reflmorph.volume:
+            if update.is_updated_transform or update.is_updated_geometry:
+                touched_reflector = True
+        elif s is not None and ob.type in scn.GEOMETRY_TYPES:
+            if ob.reflmorph.dynamic:
+                if update.is_updated_geometry:
+                    s.dirty_moving.add(ob.name)
+            elif update.is_updated_transform or update.is_updated_geometry:
+                s.dirty_static = True
+    if touched_reflector:
+        status.touch()
+        if s is not None:
+            s.paused = "the cache is stale (a reflector or the sampling volume changed): rebuild it"
+            scene.reflmorph.status = s.paused
+
+
+@bpy.app.handlers.persistent
+def on_load(*_args):
+    """A new file: whatever was live belonged to the old one."""
+    global _session
+    if _session is not None:
+        _session.close()
+        _session = None
+    status.touch()
+
+
+@bpy.app.handlers.persistent
+def on_undo(scene, *_args):
+    """Undo restores data the overlay may have cached: rebuild it from the scene."""
+    status.touch()
+    if _session is not None:
+        _session.dirty_static = True
+
+
+def check(context) -> str:
+    """Why live reflections cannot start now, or ''."""
+    try:
+        inputs = scn.build_inputs(context)
+        load_cache(scn.cache_path(), expect_inputs=inputs.inputs_hash)
+    except ReflMorphError as e:
+        return str(e)
+    return ""

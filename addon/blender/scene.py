@@ -1,0 +1,216 @@
+"""Blender scene -> engine inputs: reflector meshes, the sampling grid, settings, the cache path,
+and the diffuse geometry the mirrors reflect. Reads only; never changes the scene."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import bpy
+import numpy as np
+
+from ..core import BuildSettings, Grid, InputError, Mesh, inputs_hash, scene_box
+from ..core.reflected import ReflectedMesh
+
+GEOMETRY_TYPES = {"MESH", "CURVE", "SURFACE", "META", "FONT"}
+DEFAULT_COLOUR = (0.8, 0.8, 0.8, 1.0)
+
+
+def is_reflector(ob) -> bool:
+    return ob.type == "MESH" and ob.reflmorph.reflector
+
+
+def reflector_objects(context) -> list:
+    return sorted((ob for ob in context.view_layer.objects if is_reflector(ob) and ob.visible_get()),
+                  key=lambda ob: ob.name)
+
+
+def diffuse_objects(context) -> list:
+    return sorted((ob for ob in context.view_layer.objects
+                   if ob.type in GEOMETRY_TYPES and not is_reflector(ob) and ob.visible_get()), key=lambda ob: ob.name)
+
+
+@dataclass
+class MeshData:
+    """An evaluated mesh's triangles, in world space (or object space, ``world=False``)."""
+
+    positions: np.ndarray  # (V, 3) float64
+    triangles: np.ndarray  # (T, 3) vertex indices
+    corners: np.ndarray  # (T, 3) loop indices
+    corner_normals: np.ndarray  # (T, 3, 3)
+    uvs: np.ndarray | None  # (T, 3, 2) per corner, or None
+    material: np.ndarray  # (T,) material slot
+
+
+def mesh_data(ob, depsgraph, world: bool = True) -> MeshData:
+    ev = ob.evaluated_get(depsgraph)
+    me = ev.to_mesh()
+    try:
+        me.calc_loop_triangles()
+        n_t, n_v, n_l = len(me.loop_triangles), len(me.vertices), len(me.loops)
+        pos = np.empty(n_v * 3, np.float32)
+        me.attributes["position"].data.foreach_get("vector", pos)
+        tri = np.empty(n_t * 3, np.int32)
+        me.loop_triangles.foreach_get("vertices", tri)
+        loops = np.empty(n_t * 3, np.int32)
+        me.loop_triangles.foreach_get("loops", loops)
+        cn = np.empty(n_l * 3, np.float32)
+        me.corner_normals.foreach_get("vector", cn)
+        mat = np.empty(n_t, np.int32)
+        me.loop_triangles.foreach_get("material_index", mat)
+        uvs = None
+        if me.uv_layers.active is not None:
+            uv = np.empty(n_l * 2, np.float32)
+            me.uv_layers.active.data.foreach_get("uv", uv)
+            uvs = uv.reshape(-1, 2)[loops.reshape(-1, 3)]
+    finally:
+        ev.to_mesh_clear()
+    p = pos.reshape(-1, 3).astype(np.float64)
+    n = cn.reshape(-1, 3)[loops].reshape(-1, 3, 3).astype(np.float64)
+    if world:
+        m = np.array(ob.matrix_world)
+        p = p @ m[:3, :3].T + m[:3, 3]
+        n = n @ np.linalg.inv(m[:3, :3])  # normals transform by the inverse transpose
+        n /= np.maximum(np.linalg.norm(n, axis=2, keepdims=True), 1e-30)
+    return MeshData(p, tri.reshape(-1, 3), loops.reshape(-1, 3), n, uvs, mat)
+
+
+def reflector_meshes(context, depsgraph=None) -> list[Mesh]:
+    depsgraph = depsgraph or context.evaluated_depsgraph_get()
+    out = []
+    for ob in reflector_objects(context):
+        d = mesh_data(ob, depsgraph)
+        if len(d.triangles) == 0:
+            raise InputError(f"reflector '{ob.name}' has no faces")
+        out.append(Mesh(d.positions, d.triangles, d.corner_normals, ob.name))
+    if not out:
+        raise InputError("no reflector: tick Reflector in a mesh's Object properties (Reflection Morphing panel)")
+    return out
+
+
+def sampling_grid(scene) -> Grid:
+    s = scene.reflmorph
+    vol = s.volume
+    if vol is None:
+        raise InputError("no sampling volume: use 'Add Sampling Volume' in the Reflections panel")
+    m = np.array(vol.matrix_world)
+    size = vol.empty_display_size
+    cube = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], float) * size
+    world = cube @ m[:3, :3].T + m[:3, 3]
+    return Grid(world.min(axis=0), world.max(axis=0), tuple(s.resolution))
+
+
+def build_settings(scene) -> BuildSettings:
+    s = scene.reflmorph
+    return BuildSettings(ray_map=s.ray_map, octree_depth=s.octree_depth, bounces=s.bounces)
+
+
+def bounds(obs, depsgraph) -> list[np.ndarray]:
+    """World-space corners of objects' evaluated bounding boxes."""
+    out = []
+    for ob in obs:
+        ev = ob.evaluated_get(depsgraph)
+        m = np.array(ev.matrix_world)
+        box = np.array([tuple(c) for c in ev.bound_box], float)
+        out.append(box @ m[:3, :3].T + m[:3, 3])
+    return out
+
+
+def box_of(context, reflectors: list[Mesh], grid: Grid, depsgraph=None):
+    """The scene box: everything visible, with the sampling volume."""
+    depsgraph = depsgraph or context.evaluated_depsgraph_get()
+    return scene_box(reflectors, bounds(diffuse_objects(context), depsgraph) + [grid.lo[None], grid.hi[None]])
+
+
+@dataclass
+class BuildInputs:
+    reflectors: list[Mesh]
+    grid: Grid
+    settings: BuildSettings
+    box: tuple[np.ndarray, np.ndarray]
+
+    @property
+    def inputs_hash(self) -> str:
+        return inputs_hash(self.reflectors, self.grid, self.settings, self.box)
+
+
+def build_inputs(context, grid: Grid | None = None) -> BuildInputs:
+    depsgraph = context.evaluated_depsgraph_get()
+    reflectors = reflector_meshes(context, depsgraph)
+    grid = grid or sampling_grid(context.scene)
+    return BuildInputs(reflectors, grid, build_settings(context.scene), box_of(context, reflectors, grid, depsgraph))
+
+
+def cache_path(blend_path: str | None = None) -> Path:
+    """``//<blend name>.reflmorph/`` next to the saved .blend file."""
+    blend = blend_path if blend_path is not None else bpy.data.filepath
+    if not blend:
+        raise InputError("save the .blend file first: the cache is stored next to it")
+    p = Path(blend)
+    return p.with_name(p.stem + ".reflmorph")
+
+
+# -- what the mirrors reflect -------------------------------------------------------------------
+
+@dataclass
+class Material:
+    colour: tuple[float, float, float, float]
+    image: object | None  # bpy.types.Image feeding the base colour, if any
+
+
+def material_of(ob, slot: int) -> Material:
+    mat = ob.material_slots[slot].material if slot < len(ob.material_slots) else None
+    if mat is None:
+        return Material(tuple(ob.color) if tuple(ob.color) != (1, 1, 1, 1) else DEFAULT_COLOUR, None)
+    tree = mat.node_tree
+    if tree is not None:
+        for node in tree.nodes:
+            base = node.inputs.get("Base Color") if node.type == "BSDF_PRINCIPLED" else \
+                node.inputs.get("Color") if node.type in {"BSDF_DIFFUSE", "EMISSION"} else None
+            if base is None:
+                continue
+            if base.is_linked and base.links[0].from_node.type == "TEX_IMAGE" and base.links[0].from_node.image:
+                return Material(tuple(base.default_value), base.links[0].from_node.image)
+            return Material(tuple(base.default_value), None)
+    return Material(tuple(mat.diffuse_color), None)
+
+
+@dataclass
+class DiffuseGroup:
+    """Triangles of one object and material: the ReflectedMesh's triangles labelled with its index."""
+
+    object_name: str
+    material: Material
+
+
+def diffuse_geometry(obs, depsgraph, world: bool = True) -> tuple[ReflectedMesh, list[DiffuseGroup]]:
+    """Triangles of objects (world or object space) grouped by material, with normals and UVs.
+
+    A vertex is shared by the triangles whose corners agree on normal, UV and material, and
+    split where they do not (flat shading, seams): as few vertices to morph as possible.
+    """
+    positions, normals, uvs, triangles, labels, groups = [], [], [], [], [], []
+    n_vertices = 0
+    for ob in obs:
+        d = mesh_data(ob, depsgraph, world)
+        order = np.argsort(d.material, kind="stable")
+        mat = d.material[order]
+        for slot in np.unique(mat).tolist():
+            sel = order[mat == slot]
+            uv = d.uvs[sel] if d.uvs is not None else np.zeros((len(sel), 3, 2))
+            key = np.concatenate([d.triangles[sel].reshape(-1, 1), np.round(d.corner_normals[sel].reshape(-1, 3), 5),
+                                  np.round(uv.reshape(-1, 2), 6)], axis=1)
+            _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
+            corner_vertex = d.triangles[sel].reshape(-1)[first]
+            positions.append(d.positions[corner_vertex])
+            normals.append(d.corner_normals[sel].reshape(-1, 3)[first])
+            uvs.append(uv.reshape(-1, 2)[first])
+            triangles.append(inverse.reshape(-1, 3) + n_vertices)
+            labels.append(np.full(len(sel), len(groups)))
+            groups.append(DiffuseGroup(ob.name, material_of(ob, slot)))
+            n_vertices += len(first)
+    if not positions:
+        return ReflectedMesh(np.zeros((0, 3)), np.zeros((0, 3), np.int64),
+                             {"normal": np.zeros((0, 3)), "uv": np.zeros((0, 2))}), []
+    return ReflectedMesh(np.concatenate(positions), np.concatenate(triangles),
+                         {"normal": np.concatenate(normals), "uv": np.concatenate(uvs)}, np.concatenate(labels)), groups

@@ -1,0 +1,59 @@
+"""What the panel shows about the cache: missing, ready, stale or incomplete, computed when
+something it depends on changed (not on every redraw: hashing reflectors costs)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import bpy
+
+from ..core import CacheError, ReflMorphError, load_cache
+from . import scene as scn
+
+
+@dataclass
+class CacheStatus:
+    state: str  # "unsaved", "missing", "ready", "stale", "incomplete", "invalid"
+    message: str
+    path: str = ""
+    locations: int = 0
+    megabytes: float = 0.0
+
+
+_revision = 0
+_memo: tuple[int, str, CacheStatus] | None = None
+
+
+def touch(*_args):
+    """Something the status depends on changed (property update callbacks, depsgraph, load)."""
+    global _revision
+    _revision += 1
+
+
+def current(context) -> CacheStatus:
+    global _memo
+    key = (_revision, bpy.data.filepath)
+    if _memo is None or _memo[:2] != key:
+        _memo = (*key, _compute(context))
+    return _memo[2]
+
+
+def _compute(context) -> CacheStatus:
+    try:
+        path = scn.cache_path()
+    except ReflMorphError as e:
+        return CacheStatus("unsaved", str(e))
+    if not (path / "manifest.json").exists():
+        return CacheStatus("missing", "no cache yet: Build Cache", str(path))
+    try:
+        cache = load_cache(path)
+    except CacheError as e:
+        return CacheStatus("incomplete" if "resume" in str(e) else "invalid", str(e), str(path))
+    n, mb = cache.grid.count, cache.stats["bytes_per_location"] * cache.grid.count / 1e6
+    try:
+        inputs = scn.build_inputs(context)
+    except ReflMorphError as e:
+        return CacheStatus("stale", f"cache cannot be checked: {e}", str(path), n, mb)
+    if cache.is_stale(inputs.inputs_hash):
+        return CacheStatus("stale", "stale: a reflector, the volume or a setting changed; rebuild", str(path), n, mb)
+    return CacheStatus("ready", f"{n} locations, {mb:.0f} MB", str(path), n, mb)

@@ -1,0 +1,101 @@
+"""The reflections of one scene, ready to draw from any eye: the bridge from Blender objects
+through the engine to the gpu passes, shared by the viewport overlay and the offscreen render."""
+
+from __future__ import annotations
+
+import gpu
+import numpy as np
+
+from ..core.reflected import ReflectedMesh, edge_limits, subdivide
+from . import scene as scn
+from .gpu.context import ensure_gpu
+from .gpu.morphed import Geometry, MovingReflections, StaticReflections
+from .gpu.renderer import ReflectionRenderer, Surface
+
+
+def surface_of(material: scn.Material) -> Surface:
+    image = None
+    if material.image is not None:
+        try:
+            image = gpu.texture.from_image(material.image)
+        except (RuntimeError, ValueError):
+            image = None  # an image Blender cannot load: fall back to the flat colour
+    return Surface(tuple(material.colour), image)
+
+
+def world_colour(scene) -> tuple:
+    w = scene.world
+    return (*tuple(w.color)[:3], 1.0) if w is not None else (0.05, 0.05, 0.05, 1.0)
+
+
+def refined(cache, mesh: ReflectedMesh) -> ReflectedMesh:
+    """Split triangles until every edge spans a few rays where a mirror shows it, judged from
+    the sampling grid's middle and its corners (what any eye in the volume may see)."""
+    if len(mesh.triangles) == 0:
+        return mesh
+    g = cache.grid
+    n = np.asarray(g.shape) - 1
+    probes = sorted({int(g.index(n // 2))} | {int(g.index(n * np.array(c))) for c in np.ndindex(2, 2, 2)})
+
+    def limits(points):
+        return np.min([edge_limits(cache.project(points, i)) for i in probes], axis=0)
+
+    diagonal = float(np.linalg.norm(cache.box[1] - cache.box[0]))
+    return subdivide(mesh, limits, max_edge=diagonal / 48)
+
+
+class ReflectionView:
+    def __init__(self, context, cache, depsgraph=None):
+        ensure_gpu()
+        depsgraph = depsgraph or context.evaluated_depsgraph_get()
+        self.cache = cache
+        self.renderer = ReflectionRenderer()
+        self.background = world_colour(context.scene)
+        self.reflectors, self.mirrors = [], []
+        for k, ob in enumerate(scn.reflector_objects(context)):
+            d = scn.mesh_data(ob, depsgraph)
+            self.reflectors.append((k, ReflectionRenderer.reflector_batch(d.positions, d.triangles, "id")))
+            tint = scn.material_of(ob, 0).colour if len(ob.material_slots) else (1.0, 1.0, 1.0, 1.0)
+            self.mirrors.append((ReflectionRenderer.reflector_batch(d.positions, d.triangles, "mirror"), tint))
+        diffuse = scn.diffuse_objects(context)
+        static = [ob for ob in diffuse if not ob.reflmorph.dynamic]
+        mesh, groups = scn.diffuse_geometry(static, depsgraph)
+        self.static = StaticReflections(cache, Geometry(refined(cache, mesh), [surface_of(g.material) for g in groups]))
+        self.moving = {}
+        for ob in diffuse:
+            if ob.reflmorph.dynamic:
+                self.moving[ob.name] = self._moving(ob, depsgraph)
+
+    def _moving(self, ob, depsgraph) -> MovingReflections:
+        """Refined in world space where the object is now, kept in object space to follow it."""
+        mesh, groups = scn.diffuse_geometry([ob], depsgraph)
+        fine = refined(self.cache, mesh)
+        M = np.array(ob.matrix_world)
+        inv = np.linalg.inv(M)
+        local = ReflectedMesh(fine.positions @ inv[:3, :3].T + inv[:3, 3], fine.triangles,
+                              {"normal": fine.attributes["normal"] @ M[:3, :3], "uv": fine.attributes["uv"]}, fine.labels)
+        return MovingReflections(self.cache, Geometry(local, [surface_of(g.material) for g in groups]))
+
+    def refresh_moving(self, context, names, depsgraph=None):
+        """Rebuild moving objects whose geometry changed (a deformation, not just a move)."""
+        depsgraph = depsgraph or context.evaluated_depsgraph_get()
+        for name in names:
+            ob = context.scene.objects.get(name)
+            if ob is not None and name in self.moving:
+                self.moving[name] = self._moving(ob, depsgraph)
+
+    def items(self, eye, objects) -> list:
+        """Draw items for ``eye``; ``objects`` maps names to objects (for moving ones' matrices)."""
+        items = self.static.update(eye)
+        for name, moving in self.moving.items():
+            ob = objects.get(name)
+            if ob is not None:
+                items += moving.update(eye, np.array(ob.matrix_world))
+        return items
+
+    def draw(self, view_proj, size, eye, objects, mode=0, passthrough=False):
+        """Passes 1-3 into the bound framebuffer; returns the reflection target (for reading)."""
+        target = self.renderer.reflections(view_proj, size, self.reflectors, self.items(eye, objects),
+                                           self.background if mode == 0 else (0, 0, 0, 0), mode)
+        self.renderer.composite(view_proj, self.mirrors, target, passthrough)
+        return target

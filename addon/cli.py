@@ -1,0 +1,100 @@
+"""The command line: ``python -m addon <command>`` (with the bpy module) or, inside Blender,
+``blender -b scene.blend --python-expr "import bl_ext.user_default.reflection_morphing.cli as c; c.main(['build'])"``.
+
+Parsing imports no bpy: ``info`` and ``merge`` work on a cache folder without Blender.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+
+
+def _vector(text: str, kind=float, n=3):
+    parts = text.split(",")
+    if len(parts) != n:
+        raise argparse.ArgumentTypeError(f"expected {n} comma-separated numbers, got '{text}'")
+    return tuple(kind(p) for p in parts)
+
+
+def _shard(text: str):
+    try:
+        i, n = (int(p) for p in text.split("/"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected i/n (e.g. 0/4), got '{text}'") from None
+    if not 0 <= i < n:
+        raise argparse.ArgumentTypeError(f"shard i/n needs 0 <= i < n, got '{text}'")
+    return i, n
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m addon", description="Reflection Morphing caches from the command line")
+    sub = p.add_subparsers(dest="command", required=True)
+    b = sub.add_parser("build", help="build (or resume) the cache of a .blend file, next to it")
+    b.add_argument("blend", nargs="?", help="the .blend file (omit inside Blender: the open file)")
+    b.add_argument("--shard", type=_shard, help="build every n-th location only, i/n (farm); join with 'merge'")
+    b.add_argument("--workers", type=int, help="threads (default: all cores)")
+    b.add_argument("--reflectors", help="comma-separated object names to tag as reflectors (else the tagged ones)")
+    b.add_argument("--grid-lo", type=_vector, help="x,y,z of the sampling box (else the sampling volume)")
+    b.add_argument("--grid-hi", type=_vector)
+    b.add_argument("--grid-shape", type=lambda t: _vector(t, int), help="nx,ny,nz nodes")
+    b.add_argument("--ray-map", type=int)
+    b.add_argument("--depth", type=int, help="octree depth")
+    b.add_argument("--bounces", type=int)
+    b.add_argument("--out", help="cache folder (default: <blend name>.reflmorph next to it)")
+    r = sub.add_parser("render", help="render the scene camera through the add-on's drawing path (offscreen)")
+    r.add_argument("blend", nargs="?")
+    r.add_argument("--out", required=True, help="PNG file to write")
+    r.add_argument("--camera", help="camera object name (default: the scene camera)")
+    r.add_argument("--resolution", type=lambda t: _vector(t.replace("x", ","), int, 2), help="WxH")
+    r.add_argument("--cache", help="cache folder (default: next to the .blend)")
+    m = sub.add_parser("merge", help="join a farm's shard manifests into the cache manifest")
+    m.add_argument("cache", help="cache folder")
+    i = sub.add_parser("info", help="describe a cache folder")
+    i.add_argument("cache", help="cache folder")
+    return p
+
+
+def progress_line(done: int, total: int, eta: float):
+    eta_text = "" if math.isnan(eta) else f", {eta:5.1f} s left"
+    print(f"\r  {done}/{total} locations{eta_text}   ", end="", file=sys.stderr, flush=True)
+
+
+def main(argv=None) -> int:
+    args = parser().parse_args(argv)
+    from .core import ReflMorphError
+
+    try:
+        if args.command == "info":
+            return _info(args.cache)
+        if args.command == "merge":
+            from .core import merge_shards
+
+            cache = merge_shards(args.cache)
+            print(f"merged {cache.grid.count} locations into {args.cache}/manifest.json")
+            return 0
+        from .blender import commands
+
+        start = time.perf_counter()
+        message = commands.run(args)
+        print(f"\n{message} ({time.perf_counter() - start:.1f} s)")
+        return 0
+    except ReflMorphError as e:
+        print(f"\nerror: {e}", file=sys.stderr)
+        return 2
+
+
+def _info(path) -> int:
+    from .core import load_cache
+
+    cache = load_cache(path)
+    s = cache.stats
+    print(f"{path}: {cache.grid.count} locations, grid {cache.grid.shape} from {cache.grid.lo.round(3).tolist()} "
+          f"to {cache.grid.hi.round(3).tolist()}")
+    print(f"  ray map {cache.settings.ray_map}^2, octree depth {cache.settings.octree_depth}, "
+          f"{cache.settings.bounces} bounce(s); layers {cache.layers}")
+    print(f"  {s['bytes_per_location'] / 1e6:.2f} MB per location, {s['rays_per_leaf_avg']:.1f} rays per leaf "
+          f"(max {s['rays_per_leaf_max']})")
+    return 0

@@ -1,0 +1,182 @@
+"""The Blender extension in background mode: registration, panels, building, bad input."""
+
+import os
+
+import numpy as np
+import pytest
+
+from blender_support import add_camera, add_sphere, add_volume, bpy_ready
+
+
+@pytest.fixture
+def bpy():
+    return bpy_ready()
+
+
+def _mirror_scene(bpy, tmp_path, name="scene"):
+    mirror = add_sphere(bpy, "Mirror", (0, 0, 0), 1.0, (0.9, 0.9, 0.9, 1), 64, 32)
+    mirror.reflmorph.reflector = True
+    add_sphere(bpy, "Ball", (1.6, -1.5, 0.6), 0.2, (1, 0, 0, 1))
+    add_camera(bpy, (5.0, 0.0, 0.4), (0, 0, 0))
+    add_volume(bpy, (5.0, 0.0, 0.4), 0.25, (2, 2, 2))
+    bpy.context.scene.reflmorph.ray_map = 96
+    path = tmp_path / f"{name}.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    return mirror, path
+
+
+def test_register_unregister_twice(bpy):
+    import addon
+    from addon.blender import live
+
+    for _ in range(2):
+        addon.unregister()
+        assert not hasattr(bpy.types.Scene, "reflmorph")
+        assert live.on_depsgraph_update not in bpy.app.handlers.depsgraph_update_post
+        assert not hasattr(bpy.types, "REFLMORPH_OT_build_cache") and not hasattr(bpy.types, "REFLMORPH_PT_sidebar")
+        addon.register()
+        assert hasattr(bpy.types, "REFLMORPH_OT_build_cache")
+        assert bpy.app.handlers.depsgraph_update_post.count(live.on_depsgraph_update) == 1
+    s = bpy.context.scene.reflmorph
+    assert s.ray_map == 256 and s.octree_depth == 5 and s.bounces == 1 and tuple(s.resolution) == (4, 4, 2)
+    ob = bpy.data.objects.new("o", bpy.data.meshes.new("o"))
+    assert ob.reflmorph.reflector is False and ob.reflmorph.dynamic is False
+
+
+class _Layout:
+    """Stands in for UILayout headless: records what a panel draws, checks every property exists."""
+
+    def __init__(self, log):
+        self.log = log
+        self.enabled = True
+
+    def prop(self, data, name, **kw):
+        assert name in data.bl_rna.properties, f"no property {name} on {data}"
+        self.log.append(("prop", name))
+
+    def operator(self, idname, **kw):
+        import bpy
+
+        assert hasattr(bpy.types, "REFLMORPH_OT_" + idname.split(".")[1]), idname
+        self.log.append(("operator", idname))
+
+    def label(self, text="", **kw):
+        self.log.append(("label", text))
+
+    def progress(self, **kw):
+        self.log.append(("progress", kw.get("text", "")))
+
+    def row(self, **kw):
+        return self
+
+    column = box = row
+
+
+def _draw(panel_cls, bpy):
+    log = []
+    panel_cls.draw(type("Panel", (), {"layout": _Layout(log)})(), bpy.context)
+    return log
+
+
+def test_panels_draw(bpy, tmp_path):
+    from addon.blender import panel
+
+    log = _draw(panel.REFLMORPH_PT_sidebar, bpy)
+    assert ("operator", "reflmorph.add_volume") in log and ("operator", "reflmorph.build_cache") in log
+    assert any(k == "label" and "0 reflectors" in t for k, t in log)
+    mirror, _ = _mirror_scene(bpy, tmp_path)
+    bpy.context.view_layer.objects.active = mirror
+    log = _draw(panel.REFLMORPH_PT_sidebar, bpy)
+    assert ("prop", "reflector") in log and ("prop", "volume") in log
+    assert any(k == "label" and "Cache: no cache yet" in t for k, t in log)
+    assert any(k == "label" and "MB" in t for k, t in log)  # the estimate
+    log = _draw(panel.REFLMORPH_PT_object, bpy)
+    assert ("prop", "reflector") in log and ("prop", "dynamic") in log
+
+
+def test_build_then_stale_when_the_mirror_moves(bpy, tmp_path):
+    from addon.blender import status
+    from addon.core import load_cache
+
+    mirror, path = _mirror_scene(bpy, tmp_path)
+    assert bpy.ops.reflmorph.build_cache() == {"FINISHED"}
+    cache_dir = tmp_path / "scene.reflmorph"
+    cache = load_cache(cache_dir)
+    assert cache.grid.count == 8 and cache.settings.ray_map == 96
+    assert status.current(bpy.context).state == "ready"
+    mirror.location.x = 0.05
+    bpy.context.view_layer.update()
+    assert status.current(bpy.context).state == "stale"
+    mirror.location.x = 0.0  # back where it was built
+    bpy.context.view_layer.update()
+    assert status.current(bpy.context).state == "ready"
+    bpy.context.scene.reflmorph.bounces = 2
+    assert status.current(bpy.context).state == "stale"
+
+
+def test_live_session_pauses_when_stale_and_survives_unregister(bpy, tmp_path):
+    import addon
+    from addon.blender import live
+
+    mirror, _ = _mirror_scene(bpy, tmp_path)
+    bpy.ops.reflmorph.build_cache()
+    assert bpy.ops.reflmorph.live() == {"FINISHED"}
+    assert live.session() is not None and bpy.context.scene.reflmorph.live
+    mirror.location.z += 0.1
+    bpy.context.view_layer.update()
+    assert "stale" in live.session().paused
+    addon.unregister()  # must remove the draw handler and the session
+    assert live.session() is None
+    addon.register()
+
+
+def test_live_needs_a_current_cache(bpy, tmp_path):
+    mirror, _ = _mirror_scene(bpy, tmp_path)
+    with pytest.raises(RuntimeError, match="no cache"):
+        bpy.ops.reflmorph.live()
+    bpy.ops.reflmorph.build_cache()
+    mirror.scale = (1.1, 1.1, 1.1)
+    with pytest.raises(RuntimeError, match="rebuild"):
+        bpy.ops.reflmorph.live()
+
+
+def test_no_reflector_and_unsaved_file(bpy, tmp_path):
+    with pytest.raises(RuntimeError, match="no reflector"):
+        bpy.ops.reflmorph.build_cache()
+    mirror = add_sphere(bpy, "Mirror", (0, 0, 0), 1.0, (1, 1, 1, 1))
+    mirror.reflmorph.reflector = True
+    with pytest.raises(RuntimeError, match="sampling volume"):
+        bpy.ops.reflmorph.build_cache()
+    add_volume(bpy, (5, 0, 0), 0.2, (2, 2, 2))
+    with pytest.raises(RuntimeError, match="save the .blend file first"):
+        bpy.ops.reflmorph.build_cache()
+
+
+def test_unwritable_cache_folder_loses_nothing(bpy, tmp_path):
+    _, path = _mirror_scene(bpy, tmp_path)
+    blocker = tmp_path / "scene.reflmorph"
+    blocker.write_text("not a folder")  # where the cache would go: it cannot be created
+    if os.geteuid() != 0:
+        blocker.unlink()
+        os.chmod(tmp_path, 0o555)
+    try:
+        with pytest.raises(RuntimeError, match="cannot create cache folder|read-only|cannot write"):
+            bpy.ops.reflmorph.build_cache()
+    finally:
+        os.chmod(tmp_path, 0o755)
+    if blocker.exists():
+        assert blocker.read_text() == "not a folder"
+    assert path.exists()
+
+
+def test_corrupt_cache_is_reported_then_rebuilt(bpy, tmp_path):
+    from addon.core import load_cache
+
+    _mirror_scene(bpy, tmp_path)
+    bpy.ops.reflmorph.build_cache()
+    victim = tmp_path / "scene.reflmorph" / "loc_000003.npz"
+    victim.write_bytes(victim.read_bytes()[:500])
+    with pytest.raises(RuntimeError, match="loc_000003.npz"):
+        bpy.ops.reflmorph.live()
+    assert bpy.ops.reflmorph.build_cache() == {"FINISHED"}  # resume rebuilds just that file
+    load_cache(tmp_path / "scene.reflmorph").project(np.array([[2.0, 0.5, 0.5]]), 3)
