@@ -25,5 +25,8 @@ bench: setup
 demo: setup
 	$(PY) -m validation.demo
 
+build: setup
+	$(PY) tools/build_extension.py
+
 clean:
 	rm -rf out dist

@@ -50,6 +50,7 @@ def parser() -> argparse.ArgumentParser:
     r.add_argument("--camera", help="camera object name (default: the scene camera)")
     r.add_argument("--resolution", type=lambda t: _vector(t.replace("x", ","), int, 2), help="WxH")
     r.add_argument("--cache", help="cache folder (default: next to the .blend)")
+    r.add_argument("--reflectors", help="comma-separated object names to treat as reflectors (else the tagged ones)")
     m = sub.add_parser("merge", help="join a farm's shard manifests into the cache manifest")
     m.add_argument("cache", help="cache folder")
     i = sub.add_parser("info", help="describe a cache folder")

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import bpy
 
-from ..core import Grid, InputError, load_cache
+from ..core import Grid, InputError
 from . import scene as scn
 
 
@@ -33,10 +33,10 @@ def _overrides(context, args):
         for ob in scene.objects:
             ob.reflmorph.reflector = ob.name in names
     for key, prop in (("ray_map", "ray_map"), ("depth", "octree_depth"), ("bounces", "bounces")):
-        value = getattr(args, key)
+        value = getattr(args, key, None)
         if value is not None:
             setattr(scene.reflmorph, prop, value)
-    given = [args.grid_lo, args.grid_hi, args.grid_shape]
+    given = [getattr(args, k, None) for k in ("grid_lo", "grid_hi", "grid_shape")]
     if any(g is not None for g in given):
         if not all(g is not None for g in given):
             raise InputError("--grid-lo, --grid-hi and --grid-shape go together")
@@ -75,7 +75,9 @@ def render(context, args) -> str:
     camera = scene.objects.get(args.camera) if args.camera else scene.camera
     if camera is None or camera.type != "CAMERA":
         raise InputError(f"no camera {'named ' + args.camera if args.camera else 'in the scene'}")
-    cache = load_cache(Path(args.cache) if args.cache else scn.cache_path())
+    _overrides(context, args)
+    # The cache's own grid and settings: it may have been built with command-line overrides.
+    cache = scn.open_current_cache(context, Path(args.cache) if args.cache else None, use_scene_grid=False)
     frame = render_camera(context, cache, camera, args.resolution)
     write_png(args.out, frame)
     h, w = frame.colour.shape[:2]

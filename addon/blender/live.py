@@ -8,7 +8,6 @@ import traceback
 import bpy
 import numpy as np
 
-from ..core import ReflMorphError, load_cache
 from . import scene as scn
 from . import status
 from .view import ReflectionView
@@ -16,8 +15,7 @@ from .view import ReflectionView
 
 class Session:
     def __init__(self, context):
-        inputs = scn.build_inputs(context)
-        self.cache = load_cache(scn.cache_path(), expect_inputs=inputs.inputs_hash)
+        self.cache = scn.open_current_cache(context)
         self.view = ReflectionView(context, self.cache)
         self.handle = bpy.types.SpaceView3D.draw_handler_add(_draw, (), "WINDOW", "POST_VIEW")
         self.message = "CPU path: static vertices morphed once per cell, moving ones every frame"
@@ -150,11 +148,3 @@ def on_undo(scene, *_args):
         _session.dirty_static = True
 
 
-def check(context) -> str:
-    """Why live reflections cannot start now, or ''."""
-    try:
-        inputs = scn.build_inputs(context)
-        load_cache(scn.cache_path(), expect_inputs=inputs.inputs_hash)
-    except ReflMorphError as e:
-        return str(e)
-    return ""

@@ -9,7 +9,7 @@ from pathlib import Path
 import bpy
 import numpy as np
 
-from ..core import BuildSettings, Grid, InputError, Mesh, inputs_hash, scene_box
+from ..core import BuildSettings, Grid, InputError, Mesh, StaleCacheError, load_cache, scene_box
 from ..core.reflected import ReflectedMesh
 
 GEOMETRY_TYPES = {"MESH", "CURVE", "SURFACE", "META", "FONT"}
@@ -129,16 +129,25 @@ class BuildInputs:
     settings: BuildSettings
     box: tuple[np.ndarray, np.ndarray]
 
-    @property
-    def inputs_hash(self) -> str:
-        return inputs_hash(self.reflectors, self.grid, self.settings, self.box)
-
 
 def build_inputs(context, grid: Grid | None = None) -> BuildInputs:
     depsgraph = context.evaluated_depsgraph_get()
     reflectors = reflector_meshes(context, depsgraph)
     grid = grid or sampling_grid(context.scene)
     return BuildInputs(reflectors, grid, build_settings(context.scene), box_of(context, reflectors, grid, depsgraph))
+
+
+def open_current_cache(context, path=None, use_scene_grid: bool = True):
+    """The cache of this scene, checked against its reflectors (and, by default, its sampling
+    volume and settings); StaleCacheError says what changed."""
+    cache = load_cache(path or cache_path())
+    reflectors = reflector_meshes(context)
+    grid = sampling_grid(context.scene) if use_scene_grid else None
+    settings = build_settings(context.scene) if use_scene_grid else None
+    changed = cache.differences(reflectors, grid, settings)
+    if changed:
+        raise StaleCacheError("the cache is stale (" + "; ".join(changed) + "): rebuild it")
+    return cache
 
 
 def cache_path(blend_path: str | None = None) -> Path:

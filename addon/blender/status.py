@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import bpy
 
-from ..core import CacheError, ReflMorphError, load_cache
+from ..core import CacheError, ReflMorphError, StaleCacheError, load_cache
 from . import scene as scn
 
 
@@ -51,9 +51,9 @@ def _compute(context) -> CacheStatus:
         return CacheStatus("incomplete" if "resume" in str(e) else "invalid", str(e), str(path))
     n, mb = cache.grid.count, cache.stats["bytes_per_location"] * cache.grid.count / 1e6
     try:
-        inputs = scn.build_inputs(context)
+        scn.open_current_cache(context, path)
+    except StaleCacheError as e:
+        return CacheStatus("stale", str(e), str(path), n, mb)
     except ReflMorphError as e:
-        return CacheStatus("stale", f"cache cannot be checked: {e}", str(path), n, mb)
-    if cache.is_stale(inputs.inputs_hash):
-        return CacheStatus("stale", "stale: a reflector, the volume or a setting changed; rebuild", str(path), n, mb)
+        return CacheStatus("stale", f"cannot be checked: {e}", str(path), n, mb)
     return CacheStatus("ready", f"{n} locations, {mb:.0f} MB", str(path), n, mb)

@@ -46,6 +46,24 @@ class Cache:
     def is_stale(self, inputs_hash: str) -> bool:
         return inputs_hash != self.inputs_hash
 
+    def differences(self, reflectors, grid: Grid | None = None, settings: BuildSettings | None = None) -> list[str]:
+        """What no longer matches the cache, in words (empty: the cache is current). The scene
+        box is the cache's own: diffuse objects may move without making it stale."""
+        out = []
+        built = self.manifest["reflectors"]
+        names = [m.name for m in reflectors]
+        if [r["name"] for r in built] != names:
+            out.append(f"reflectors are now {names or 'none'}, the cache has {[r['name'] for r in built]}")
+        else:
+            out += [f"reflector '{m.name}' moved or changed" for m, r in zip(reflectors, built) if m.digest() != r["digest"]]
+        if grid is not None and grid.to_json() != self.grid.to_json():
+            out.append("the sampling volume or its grid changed")
+        if settings is not None and settings != self.settings:
+            changed = [f"{k} {getattr(self.settings, k)} -> {v}" for k, v in settings.to_json().items()
+                       if getattr(self.settings, k) != v]
+            out.append("settings changed: " + ", ".join(changed))
+        return out
+
     def locate(self, eye) -> CellLocation:
         return self.grid.locate(eye)
 
