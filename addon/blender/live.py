@@ -16,9 +16,9 @@ from .view import ReflectionView
 class Session:
     def __init__(self, context):
         self.cache = scn.open_current_cache(context)
-        self.view = ReflectionView(context, self.cache)
+        self.path = context.scene.reflmorph.path_mode
+        self.view = ReflectionView(context, self.cache, path=self.path)
         self.handle = bpy.types.SpaceView3D.draw_handler_add(_draw, (), "WINDOW", "POST_VIEW")
-        self.message = "CPU path: static vertices morphed once per cell, moving ones every frame"
         self.dirty_static = False
         self.dirty_moving: set[str] = set()
         self.paused = ""
@@ -43,7 +43,7 @@ def start(context) -> str:
     _session = Session(context)
     context.scene.reflmorph.live = True
     _redraw()
-    return _session.message
+    return _session.view.description
 
 
 def stop(context=None, reason: str = ""):
@@ -95,7 +95,7 @@ def _stop_paused():
 
 def _refresh(context, s: Session):
     if s.dirty_static:
-        s.view = ReflectionView(context, s.cache)
+        s.view = ReflectionView(context, s.cache, path=s.path)
     else:
         s.view.refresh_moving(context, s.dirty_moving)
     s.dirty_static = False

@@ -76,8 +76,11 @@ class REFLMORPH_PT_sidebar(bpy.types.Panel):
         else:
             box.operator(operators.REFLMORPH_OT_build_cache.bl_idname, icon="FILE_REFRESH")
         on = live.session() is not None
+        layout.prop(s, "path_mode", expand=True)
         layout.operator(operators.REFLMORPH_OT_live.bl_idname, text="Live Reflections", icon="HIDE_OFF" if on else "HIDE_ON",
                         depress=on)
+        if on:
+            layout.label(text=live.session().view.description, icon="INFO")
         rv3d = context.region_data
         if on and rv3d is not None and not rv3d.is_perspective:
             layout.label(text="orthographic view: no eye point, reflections hidden", icon="INFO")

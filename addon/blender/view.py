@@ -44,8 +44,25 @@ def refined(cache, mesh: ReflectedMesh) -> ReflectedMesh:
     return subdivide(mesh, limits, max_edge=diagonal / 48)
 
 
+def gpu_morph_available() -> bool:
+    """Whether the GPU path's compute shader compiles here (else the CPU path is used)."""
+    from .gpu import gpu_morph
+
+    try:
+        gpu_morph.morph_shader()
+        gpu_morph.draw_shader()
+        return True
+    except Exception as e:  # any compile or capability failure means: use the CPU path
+        print(f"Reflection Morphing: GPU morphing unavailable ({e}); using the CPU path")
+        return False
+
+
 class ReflectionView:
-    def __init__(self, context, cache, depsgraph=None):
+    """``path``: "GPU" projects every vertex in a compute shader each frame; "CPU" projects
+    static geometry once per cell (blended in the vertex shader) and moving objects each frame
+    in numpy; "AUTO" is the GPU where it works."""
+
+    def __init__(self, context, cache, depsgraph=None, path: str = "AUTO"):
         ensure_gpu()
         depsgraph = depsgraph or context.evaluated_depsgraph_get()
         self.cache = cache
@@ -58,15 +75,30 @@ class ReflectionView:
             tint = scn.material_of(ob, 0).colour if len(ob.material_slots) else (1.0, 1.0, 1.0, 1.0)
             self.mirrors.append((ReflectionRenderer.reflector_batch(d.positions, d.triangles, "mirror"), tint))
         diffuse = scn.diffuse_objects(context)
-        static = [ob for ob in diffuse if not ob.reflmorph.dynamic]
-        mesh, groups = scn.diffuse_geometry(static, depsgraph)
-        self.static = StaticReflections(cache, Geometry(refined(cache, mesh), [surface_of(g.material) for g in groups]))
-        self.moving = {}
-        for ob in diffuse:
-            if ob.reflmorph.dynamic:
-                self.moving[ob.name] = self._moving(ob, depsgraph)
+        mesh, groups = scn.diffuse_geometry([ob for ob in diffuse if not ob.reflmorph.dynamic], depsgraph)
+        self.static_geometry = Geometry(refined(cache, mesh), [surface_of(g.material) for g in groups])
+        self.moving_geometry = {ob.name: self._moving(ob, depsgraph) for ob in diffuse if ob.reflmorph.dynamic}
+        self.path = "GPU" if path in ("AUTO", "GPU") and gpu_morph_available() else "CPU"
+        self._drawers()
 
-    def _moving(self, ob, depsgraph) -> MovingReflections:
+    def _drawers(self):
+        if self.path == "GPU":
+            from .gpu.gpu_morph import GpuMesh, GpuMorph
+
+            self.gpu = GpuMorph(self.cache)
+            self.gpu_meshes = {name: GpuMesh.upload(g.mesh) for name, g in self.moving_geometry.items()}
+            self.gpu_static = GpuMesh.upload(self.static_geometry.mesh)
+        else:
+            self.static = StaticReflections(self.cache, self.static_geometry)
+            self.moving = {name: MovingReflections(self.cache, g) for name, g in self.moving_geometry.items()}
+
+    @property
+    def description(self) -> str:
+        if self.path == "GPU":
+            return "GPU path: every vertex morphed in a compute shader each frame"
+        return "CPU path: static vertices morphed once per cell, moving ones every frame"
+
+    def _moving(self, ob, depsgraph) -> Geometry:
         """Refined in world space where the object is now, kept in object space to follow it."""
         mesh, groups = scn.diffuse_geometry([ob], depsgraph)
         fine = refined(self.cache, mesh)
@@ -74,18 +106,26 @@ class ReflectionView:
         inv = np.linalg.inv(M)
         local = ReflectedMesh(fine.positions @ inv[:3, :3].T + inv[:3, 3], fine.triangles,
                               {"normal": fine.attributes["normal"] @ M[:3, :3], "uv": fine.attributes["uv"]}, fine.labels)
-        return MovingReflections(self.cache, Geometry(local, [surface_of(g.material) for g in groups]))
+        return Geometry(local, [surface_of(g.material) for g in groups])
 
     def refresh_moving(self, context, names, depsgraph=None):
         """Rebuild moving objects whose geometry changed (a deformation, not just a move)."""
         depsgraph = depsgraph or context.evaluated_depsgraph_get()
         for name in names:
             ob = context.scene.objects.get(name)
-            if ob is not None and name in self.moving:
-                self.moving[name] = self._moving(ob, depsgraph)
+            if ob is not None and name in self.moving_geometry:
+                self.moving_geometry[name] = self._moving(ob, depsgraph)
+        self._drawers()
 
     def items(self, eye, objects) -> list:
         """Draw items for ``eye``; ``objects`` maps names to objects (for moving ones' matrices)."""
+        if self.path == "GPU":
+            meshes = [(self.gpu_static, np.eye(4), self.static_geometry)]
+            for name, gmesh in self.gpu_meshes.items():
+                ob = objects.get(name)
+                if ob is not None:
+                    meshes.append((gmesh, np.array(ob.matrix_world), self.moving_geometry[name]))
+            return self.gpu.update(eye, meshes)
         items = self.static.update(eye)
         for name, moving in self.moving.items():
             ob = objects.get(name)

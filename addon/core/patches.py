@@ -31,6 +31,8 @@ class PatchTable:
     hot: np.ndarray  # (24, cells) float32: a, b, c, d (3 rows each) of S then of R
     aux: np.ndarray  # (8, cells) float32: a, b, c, d of path_before then of length
     valid: np.ndarray  # (cells,) bool
+    texels: np.ndarray  # (layers, W, W, 8) float32: S, R, path_before, length (halo grown, padded)
+    texel_valid: np.ndarray  # (layers, W, W) bool: the layer with its halo
 
     @property
     def cells_per_layer(self) -> int:
@@ -42,9 +44,14 @@ class PatchTable:
         for l, layer in enumerate(rays.layers):
             plane = rays.planes[rays.plane_index(layer[0], len(layer))]
             parts.append(_layer_patches(plane, plane.layer == l))
+        if not parts:  # the location sees no reflector at all
+            w = rays.size
+            return cls(w, np.zeros((24, 0), np.float32), np.zeros((8, 0), np.float32), np.zeros(0, bool),
+                       np.zeros((0, w, w, 8), np.float32), np.zeros((0, w, w), bool))
         hot, aux, valid = (np.concatenate([p[i] for p in parts]) for i in range(3))
         # Component-major, so that the solver's gathers and arithmetic run on contiguous rows.
-        return cls(rays.size, np.ascontiguousarray(hot.T), np.ascontiguousarray(aux.T), valid)
+        return cls(rays.size, np.ascontiguousarray(hot.T), np.ascontiguousarray(aux.T), valid,
+                   np.stack([p[3] for p in parts]), np.stack([p[4] for p in parts]))
 
 
 def _layer_patches(plane, mask):
@@ -59,7 +66,7 @@ def _layer_patches(plane, mask):
     hot = np.concatenate([a[..., 0:3], b[..., 0:3], cc[..., 0:3], d[..., 0:3],
                           a[..., 3:6], b[..., 3:6], cc[..., 3:6], d[..., 3:6]], axis=-1)
     aux = np.stack([a[..., 6], b[..., 6], cc[..., 6], d[..., 6], a[..., 7], b[..., 7], cc[..., 7], d[..., 7]], axis=-1)
-    return hot.reshape(-1, 24), aux.reshape(-1, 8), cell_valid.reshape(-1)
+    return hot.reshape(-1, 24), aux.reshape(-1, 8), cell_valid.reshape(-1), x, valid
 
 
 def _corners(x):

@@ -88,6 +88,15 @@ class LocationProjector:
         # Seed segments component-major, for one gather per candidate: S.xyz, length, R.xyz.
         self.seed_table = np.ascontiguousarray(np.concatenate([f[t] for f in flat], axis=1).T, dtype=np.float32)
         self.seed_pixel = np.stack([(t % (w * w)) // w, t % w], axis=1).astype(np.float32)
+        self._gpu_layers = None
+
+    def gpu_layers(self):
+        """This location's data for a GPU projection (gpu_data.py), computed once."""
+        if self._gpu_layers is None:
+            from .gpu_data import gpu_layers
+
+            self._gpu_layers = gpu_layers(self)
+        return self._gpu_layers
 
     @property
     def layers(self) -> list[tuple[int, ...]]:
@@ -239,6 +248,20 @@ def newton(table: PatchTable, layer: int, first_layer: int, P, start, eye) -> _S
     return _Solution(valid, np.stack([ci, cj], axis=1).astype(np.float64), A.T.astype(np.float64),
                      depth.astype(np.float64), np.nan_to_num(jac.transpose(2, 0, 1)).astype(np.float64),
                      np.nan_to_num(grad.T).astype(np.float64), footprint.astype(np.float64))
+
+
+def pixel_gradient(table: PatchTable, layer: int, P, pixel) -> np.ndarray:
+    """d (ci, cj) / d P at solved points, (n, 2, 3): how the ray-map coordinates of a point's
+    reflection move with the point (rows of the inverse Newton Jacobian)."""
+    P32 = np.ascontiguousarray(np.asarray(P).T, dtype=np.float32)
+    cell, fu, fv = _cell(table, layer, pixel[:, 0].astype(np.float32), pixel[:, 1].astype(np.float32))
+    S, Su, Sv, R, Ru, Rv = _patch(table.hot, cell, fu, fv)
+    t = _dot(P32 - S, R) / _dot(R, R)
+    Ju, Jv = Su + t * Ru, Sv + t * Rv
+    with np.errstate(all="ignore"):
+        det = _dot(Ju, _cross(Jv, R))
+        rows = np.stack([_cross(Jv, R) / det, _cross(R, Ju) / det])  # (2, 3, n)
+    return np.nan_to_num(rows.transpose(2, 0, 1)).astype(np.float32)
 
 
 def _solve3(a, b, c, y):

@@ -44,8 +44,8 @@ class DrawItem:
     batch: object
     reflector: int  # the layer's first reflector: where the triangles may show
     surface: Surface
-    shader: str = "virtual"  # or "blend"
-    blend: "BlendUniforms | None" = None
+    shader: str = "virtual"  # "virtual", "blend" (data: BlendUniforms) or "gpu" (data: gpu_morph.GpuDraw)
+    data: object = None
 
 
 @dataclass
@@ -114,15 +114,24 @@ class ReflectionRenderer:
         return target
 
     def _draw_item(self, item: DrawItem, vp, ids_texture, mode):
-        sh = shaders.reflected_blend() if item.shader == "blend" else shaders.reflected_virtual()
+        from . import gpu_morph
+
+        sh = {"blend": shaders.reflected_blend, "gpu": gpu_morph.draw_shader}.get(item.shader, shaders.reflected_virtual)()
         sh.bind()
         sh.uniform_float("view_proj", vp)
         sh.uniform_float("reflector", float(item.reflector))
         sh.uniform_sampler("ids", ids_texture)
         set_surface(sh, item.surface, mode, self._white_texture())
-        if item.blend is not None:
-            sh.uniform_sampler("corners", item.blend.corners)
-            sh.uniform_block("blend", item.blend.params)
+        if item.shader == "blend":
+            sh.uniform_sampler("corners", item.data.corners)
+            sh.uniform_block("blend", item.data.params)
+        elif item.shader == "gpu":
+            d = item.data
+            sh.uniform_sampler("triangles", d.mesh.triangles)
+            for name, image in d.outputs.items():
+                sh.uniform_sampler(name, image)
+            item.batch.draw_range(sh, elem_start=d.start, elem_count=d.count)
+            return
         item.batch.draw(sh)
 
     def _white_texture(self):

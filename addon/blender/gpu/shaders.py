@@ -100,7 +100,7 @@ void keep_on_reflector()
 """
 
 
-def _reflected_info(kind: str):
+def reflected_info(kind: str):
     info = gpu.types.GPUShaderCreateInfo()
     info.vertex_in(0, "VEC3", "pos")
     info.vertex_in(1, "VEC3", "nor")
@@ -118,7 +118,7 @@ def _reflected_info(kind: str):
 def reflected_virtual() -> gpu.types.GPUShader:
     """Reflected triangles whose vertices are virtual points already (``world``: the original
     surface point; ``drop``: 1 where the vertex is not seen in this layer)."""
-    info = _reflected_info("virtual")
+    info = reflected_info("virtual")
     info.vertex_in(3, "VEC3", "world")
     info.vertex_in(4, "FLOAT", "drop")
     info.vertex_source("""
@@ -133,7 +133,7 @@ void main() {
 def reflected_blend() -> gpu.types.GPUShader:
     """Static reflected triangles: ``pos`` is the world position; the virtual point is blended
     from the 8 corner projections in ``corners`` exactly as morph.combine does on the CPU."""
-    info = _reflected_info("blend")
+    info = reflected_info("blend")
     info.sampler(2, "FLOAT_2D", "corners")
     # Per frame: corner_eye xyz = each corner's location, w = its weight; eye w = the least
     # weight share that shows a vertex. A uniform buffer: push constants stay under 128 bytes.

@@ -1,0 +1,63 @@
+"""One location's data laid out for a GPU projection (vertex or compute shaders).
+
+Per layer:
+- ``maps`` (2, W, W, 4) float32, two texture layers: (S.xyz, path before S) and (R.xyz,
+  segment length) per texel; the path is -1 where the texel is not in the layer (its values
+  are still finite, padded from the neighbours, so a Newton step that strays stays finite);
+- ``seeds`` (G, G, G, 3, 4) float32 over the scene box, [z, y, x]: where to start Newton for a
+  point in each cell. Texel 0 = (ci, cj, status, 0) with status 1 = the cell centre's own
+  solution, 0.5 = only its closest seed ray, 0 = nothing; texels 1, 2 = d ci / dP and
+  d cj / dP at the centre (status 1), so a point starts at the centre's answer moved to
+  first order: a Newton step or two from its own.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .projection import LocationProjector, pixel_gradient
+
+SEED_GRID = 32
+
+
+@dataclass
+class GpuLayer:
+    layer: tuple[int, ...]
+    first: int  # index (among the location's layers) of this map's first-bounce layer
+    maps: np.ndarray
+    seeds: np.ndarray
+
+
+def seed_centres(box, grid: int = SEED_GRID) -> np.ndarray:
+    """Cell centres of the seed grid, (G^3, 3), x fastest (matches seeds[z, y, x])."""
+    lo, hi = (np.asarray(b, np.float64) for b in box)
+    c = (np.arange(grid) + 0.5) / grid
+    z, y, x = np.meshgrid(c, c, c, indexing="ij")
+    return lo + np.stack([x.ravel(), y.ravel(), z.ravel()], axis=1) * (hi - lo)
+
+
+def gpu_layers(projector: LocationProjector, grid: int = SEED_GRID) -> list[GpuLayer]:
+    box = (projector.octree.lo, projector.octree.hi)
+    centres = seed_centres(box, grid)
+    projections = projector.project(centres)
+    table = projector.patches
+    out = []
+    for l, (layer, p) in enumerate(zip(projector.layers, projections)):
+        tex = np.nan_to_num(table.texels[l])
+        maps = np.stack([np.concatenate([tex[..., 0:3], np.where(table.texel_valid[l], tex[..., 6], -1.0)[..., None]], -1),
+                         np.concatenate([tex[..., 3:6], tex[..., 7:8]], -1)]).astype(np.float32)
+        seeds = np.zeros((len(centres), 3, 4), np.float32)
+        v = p.valid
+        seeds[v, 0, :2] = p.pixel[v]
+        seeds[v, 0, 2] = 1.0
+        seeds[v, 1:, :3] = pixel_gradient(table, l, centres[v], p.pixel[v])
+        rest = np.nonzero(~v)[0]
+        seed, _ = projector.closest_seeds(centres[rest], l)
+        has = seed >= 0
+        seeds[rest[has], 0, :2] = projector.seed_pixel[seed[has]]
+        seeds[rest[has], 0, 2] = 0.5
+        first = projector.layers.index((layer[0],))
+        out.append(GpuLayer(layer, first, maps, seeds.reshape(grid, grid, grid, 3, 4)))
+    return out

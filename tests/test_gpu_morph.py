@@ -1,0 +1,66 @@
+"""The GPU morph (compute shader) against the numpy reference: per vertex and per pixel."""
+
+import numpy as np
+
+from blender_support import add_camera, add_sphere, add_volume, bpy_ready
+
+
+def _scene(bpy, tmp_path):
+    mirror = add_sphere(bpy, "Mirror", (0, 0, 0), 1.0, (0.9, 0.9, 0.9, 1), 96, 48)
+    mirror.reflmorph.reflector = True
+    add_sphere(bpy, "Ball", (1.6, -1.5, 0.6), 0.35, (1, 0, 0, 1), 64, 32)
+    bpy.ops.mesh.primitive_plane_add(size=8.0, location=(0, 0, -1.0))
+    add_camera(bpy, (5.0, 0.0, 0.4), (0, 0, 0))
+    add_volume(bpy, (5.0, 0.0, 0.4), 0.25, (2, 2, 2))
+    bpy.context.scene.reflmorph.ray_map = 128
+    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "gpu.blend"))
+    assert bpy.ops.reflmorph.build_cache() == {"FINISHED"}
+
+
+def _read(texture, n):
+    buf = texture.read()
+    buf.dimensions = texture.width * texture.height * 4
+    return np.asarray(buf).copy().reshape(-1, 4)[:n]
+
+
+def test_per_vertex_equals_numpy(tmp_path):
+    bpy = bpy_ready()
+    _scene(bpy, tmp_path)
+    from addon.blender import scene as scn
+    from addon.blender.view import ReflectionView
+
+    cache = scn.open_current_cache(bpy.context)
+    view = ReflectionView(bpy.context, cache, path="GPU")
+    assert view.path == "GPU"
+    geometry = view.static_geometry
+    P = geometry.mesh.positions
+    for eye in ([5.1, 0.1, 0.5], [4.85, -0.2, 0.3], [5.0, 0.0, 0.4]):
+        view.items(np.array(eye), bpy.context.scene.objects)
+        reference = {p.layer: p for p in cache.morph(P, eye)}
+        for layer, out in view.gpu_static.outputs.items():
+            got = _read(out["morphed"], len(P))
+            ref = reference[layer]
+            seen = got[:, 3] > 0.5
+            assert ref.valid.sum() > 1000
+            # Where a point is seen from about half the corners (a silhouette), the two solvers'
+            # different starting points may tip it either way: a few in a thousand.
+            agree = (seen == ref.valid).mean()
+            assert agree >= 0.995, agree
+            both = seen & ref.valid
+            err = np.linalg.norm(got[both, :3] - ref.virtual_point[both], axis=1)
+            assert np.median(err) < 1e-5  # float32 round-off
+            assert (err > 1e-4).mean() < 0.01  # the same silhouette points, blended over other corners
+
+
+def test_images_equal_cpu_path(tmp_path):
+    bpy = bpy_ready()
+    _scene(bpy, tmp_path)
+    from addon.blender import scene as scn
+    from addon.blender.render import render_camera
+    from addon.blender.view import ReflectionView
+
+    cache = scn.open_current_cache(bpy.context)
+    frames = {path: render_camera(bpy.context, cache, size=(256, 256), view=ReflectionView(bpy.context, cache, path=path))
+              for path in ("CPU", "GPU")}
+    diff = np.abs(frames["CPU"].colour - frames["GPU"].colour).max(axis=2)
+    assert (diff > 1e-3).mean() < 1e-3  # a few pixels on a reflected edge at most
