@@ -1,12 +1,13 @@
 import sys
 import time
 
-from . import core
+from . import core, live
 
 
 def main() -> int:
     start = time.perf_counter()
     core.run()
+    live.run()
     print(f"\nbenchmarks done in {time.perf_counter() - start:.0f} s")
     return 0
 

@@ -21,8 +21,8 @@ light, and a grey-blue world. The script checks its own scenes (the volume holds
 frame, it does not touch a reflector, the camera stays >= 2 units from every reflector) and is
 deterministic: the same input gives the same scenes, apart from Blender's file timestamps.
 
-Building all four takes ~2-3 s here (2-core VM); their caches (``bpy.ops.reflmorph.build_cache()``)
-2-6 s each.
+Building all four takes ~1.5 s here (2-core VM); their caches (``bpy.ops.reflmorph.build_cache()``)
+1-5 s each (12-20 locations, 256^2 ray maps).
 """
 
 from __future__ import annotations

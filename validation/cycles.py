@@ -21,9 +21,12 @@ Nothing here leaves a trace: every setting, pass index, override and visibility 
 and the temporary material and world are deleted (the .blend saved afterwards is the same as before).
 Needs only bpy and numpy; runs in background mode (the bpy module).
 
-Timings here (2-core x86-64 VM, CPU), the sample scenes:
-- ``render_positions``: two renders, ~0.3-0.5 s at 256^2, ~0.6-1 s at 512^2 (most of it scene sync).
-- ``render_cycles`` at 64 spp: ~2-4 s at 256^2, ~8-14 s at 512^2.
+Timings here (2-core x86-64 VM, CPU, the four sample scenes, +-30 %):
+- ``render_positions`` (two 1-spp renders and the EXR read-back): 0.07-0.2 s at 256^2, 0.25-0.6 s at 512^2.
+- ``render_cycles`` at 64 spp: 2.5-6 s at 256^2, 10-28 s at 512^2 (two_mirrors, many bounces, slowest).
+
+Limitation: objects drawn only through instancing (a collection instance whose objects are not in the
+scene) get no id: they read as background.
 """
 
 from __future__ import annotations
@@ -169,7 +172,7 @@ def render_cycles(scene=None, camera=None, size=None, samples: int = 64, denoise
     reflected by a mirror onto the floor: fireflies at low sample counts) are off unless ``caustics``.
     ``denoise`` runs OpenImageDenoise when this build has it.
 
-    Cost here (2-core VM, sample scenes, 64 spp): ~2-4 s at 256^2, ~8-14 s at 512^2.
+    Cost here (2-core VM, the sample scenes, 64 spp): 2.5-6 s at 256^2, 10-28 s at 512^2.
     """
     scene = scene or bpy.context.scene
     undo = _Undo()
@@ -256,8 +259,8 @@ def render_positions(scene=None, camera=None, size=None, bounces: int = 8) -> Po
     Positions are exact against the mesh to ~1e-6 units, except at grazing mirror pixels (reflected
     ray within ~3 degrees of the facet plane) where Cycles bends the shading normal (up to ~0.2 units).
 
-    Cost here (2-core VM): two 1-spp renders, ~0.3-0.5 s at 256^2 and ~0.6-1 s at 512^2 for the sample
-    scenes (most of it the scene sync; the EXR read-back is ~15 ms at 256^2, ~50 ms at 512^2).
+    Cost here (2-core VM, the sample scenes): two 1-spp renders, 0.07-0.2 s at 256^2 and 0.25-0.6 s at
+    512^2 in all (the EXR read-back is ~15 ms at 256^2, ~50 ms at 512^2).
     """
     scene = scene or bpy.context.scene
     layer = _target_layer(scene)

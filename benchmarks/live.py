@@ -1,0 +1,212 @@
+"""Live-path figures (Blender headless, llvmpipe here): frame time of the CPU and GPU paths for
+static and moving geometry, cell change and cache load costs, the GPU morph rate against
+numpy's, and Embree tracing the same frame's reflections directly."""
+
+from __future__ import annotations
+
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .table import header, row
+
+ROOT = Path(__file__).resolve().parents[1]
+FRAME = (1920, 1080)
+
+
+def _scene(bpy, folder: Path, n: int, dynamic: bool):
+    """A sphere mirror over an n x n vertex floor (2 (n-1)^2 triangles), camera 5 away."""
+    sys.path.insert(0, str(ROOT / "tests"))
+    from blender_support import add_camera, add_sphere, add_volume, bpy_ready
+
+    bpy = bpy_ready()
+    mirror = add_sphere(bpy, "Mirror", (0, 0, 0), 1.0, (0.9, 0.9, 0.9, 1), 96, 48)
+    mirror.reflmorph.reflector = True
+    g = np.linspace(-5, 5, n)
+    X, Y = np.meshgrid(g, g)
+    Z = -1.05 + 0.05 * np.sin(X * 1.3) * np.cos(Y * 0.7)
+    verts = np.column_stack([X.ravel(), Y.ravel(), Z.ravel()])
+    i, j = np.meshgrid(np.arange(n - 1), np.arange(n - 1), indexing="ij")
+    a = (i * n + j).ravel()
+    quads = np.column_stack([a, a + 1, a + n + 1, a + n])
+    me = bpy.data.meshes.new("Floor")
+    me.vertices.add(len(verts))
+    me.vertices.foreach_set("co", verts.ravel().astype(np.float32))
+    me.loops.add(quads.size)
+    me.loops.foreach_set("vertex_index", quads.ravel().astype(np.int32))
+    me.polygons.add(len(quads))
+    me.polygons.foreach_set("loop_start", (np.arange(len(quads)) * 4).astype(np.int32))
+    me.update()
+    floor = bpy.data.objects.new("Floor", me)
+    bpy.context.scene.collection.objects.link(floor)
+    floor.reflmorph.dynamic = dynamic
+    add_camera(bpy, (5.0, 0.0, 0.4), (0, 0, 0))
+    vol = add_volume(bpy, (5.0, 0.0, 0.4), 0.25, (3, 2, 2))
+    vol.scale = (0.5, 0.25, 0.25)
+    bpy.ops.wm.save_as_mainfile(filepath=str(folder / "bench.blend"))
+    return bpy
+
+
+class _Frame:
+    """Draws a ReflectionView into a 1080p offscreen; sync reads one pixel back."""
+
+    def __init__(self, bpy, view):
+        import gpu
+
+        from addon.blender.render import camera_matrices
+
+        self.gpu, self.view = gpu, view
+        scene = bpy.context.scene
+        self.view_proj, self.eye = camera_matrices(scene, scene.camera, *FRAME, bpy.context.evaluated_depsgraph_get())
+        self.objects = scene.objects
+        self.offscreen = gpu.types.GPUOffScreen(*FRAME, format="RGBA32F")
+        self._pixel = np.zeros(4, np.float32)
+
+    def __call__(self, eye):
+        """(CPU seconds to submit, total seconds with the GPU done)."""
+        t = time.perf_counter()
+        with self.offscreen.bind():
+            self.view.draw(self.view_proj, FRAME, np.asarray(eye), self.objects)
+            submitted = time.perf_counter()
+            fb = self.gpu.state.active_framebuffer_get()
+            fb.read_color(0, 0, 1, 1, 4, 0, "FLOAT", data=self.gpu.types.Buffer("FLOAT", 4, self._pixel))
+        return submitted - t, time.perf_counter() - t
+
+
+def _timed(fn) -> float:
+    t = time.perf_counter()
+    fn()
+    return time.perf_counter() - t
+
+
+def _frames(frame, eyes):
+    out = [frame(e) for e in eyes]
+    return np.median([o[0] for o in out]), np.median([o[1] for o in out])
+
+
+def _one_size(n: int, dynamic: bool, folder: Path):
+    import bpy
+
+    from addon.blender import scene as scn
+    from addon.blender.view import ReflectionView
+    from addon.core import load_cache
+
+    bpy = _scene(bpy, folder, n, dynamic)
+    assert bpy.ops.reflmorph.build_cache() == {"FINISHED"}
+    t = time.perf_counter()
+    cache = load_cache(scn.cache_path())
+    for i in range(cache.grid.count):
+        cache.location(i)
+    load = (time.perf_counter() - t) / cache.grid.count
+    eyes = [np.array([4.7 + 0.02 * k, 0.02 * k, 0.4]) for k in range(5)]  # inside one cell
+    other = np.array([5.3, 0.0, 0.4])  # the neighbouring cell
+    out = {"load": load}
+    for path in ("CPU", "GPU"):
+        t = time.perf_counter()
+        view = ReflectionView(bpy.context, cache, path=path)
+        setup = time.perf_counter() - t
+        frame = _Frame(bpy, view)
+        first = frame(eyes[0])[1]
+        cpu, total = _frames(frame, eyes[1:])
+        # Our own per-frame work, without drawing: uniforms (and, GPU path, the dispatch).
+        own = np.median([_timed(lambda: view.items(e, frame.objects)) for e in eyes[1:]])
+        change = frame(other)[1]
+        out[path] = dict(setup=setup, first=first, cpu=cpu, total=total, change=change, own=own,
+                         triangles=len(view.static_geometry.mesh.triangles) + sum(
+                             len(g.mesh.triangles) for g in view.moving_geometry.values()),
+                         vertices=len(view.static_geometry.mesh.positions) + sum(
+                             len(g.mesh.positions) for g in view.moving_geometry.values()))
+    return out
+
+
+def _embree_frame(n: int):
+    """Trace the mirror pixels of the same 1080p frame and their reflections off the floor."""
+    from addon.core.mesh import Mesh
+    from addon.core.primitives import uv_sphere
+    from addon.core.tracing import Tracer
+    from validation.exact import PixelCamera
+
+    g = np.linspace(-5, 5, n)
+    X, Y = np.meshgrid(g, g)
+    verts = np.column_stack([X.ravel(), Y.ravel(), (-1.05 + 0.05 * np.sin(X * 1.3) * np.cos(Y * 0.7)).ravel()])
+    i, j = np.meshgrid(np.arange(n - 1), np.arange(n - 1), indexing="ij")
+    a = (i * n + j).ravel()
+    tris = np.concatenate([np.column_stack([a, a + 1, a + n + 1]), np.column_stack([a, a + n + 1, a + n])])
+    floor = Tracer([Mesh(verts, tris)])
+    mirror = Tracer([uv_sphere(segments=96, rings=48)])
+    eye = np.array([5.0, 0.0, 0.4])
+    cam = PixelCamera(eye, [0, 0, 0], *FRAME)
+    jj, ii = np.meshgrid(np.arange(FRAME[0]) + 0.5, np.arange(FRAME[1]) + 0.5)
+    d = (cam.forward[None] + ((jj.ravel() - FRAME[0] / 2) / cam.focal)[:, None] * cam.right
+         - ((ii.ravel() - FRAME[1] / 2) / cam.focal)[:, None] * cam.up)
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    t = time.perf_counter()
+    hits = mirror.intersect(np.broadcast_to(eye, d.shape), d)
+    sel = hits.hit
+    nrm = hits.normal[sel]
+    r = d[sel] - 2 * np.einsum("nd,nd->n", d[sel], nrm)[:, None] * nrm
+    floor.intersect(hits.point[sel] + 1e-5 * nrm, r)
+    return time.perf_counter() - t
+
+
+def _morph_rates(n: int, folder: Path):
+    """Dynamic vertices morphed per second: the GPU compute pass against numpy, same points."""
+    import bpy
+
+    from addon.blender import scene as scn
+    from addon.blender.view import ReflectionView
+    from addon.core import load_cache
+
+    bpy = _scene(bpy, folder, n, dynamic=True)
+    bpy.ops.reflmorph.build_cache()
+    cache = load_cache(scn.cache_path())
+    view = ReflectionView(bpy.context, cache, path="GPU")
+    gmesh = view.gpu_meshes["Floor"]
+    objects = bpy.context.scene.objects
+    eyes = [np.array([4.7 + 0.02 * k, 0.02 * k, 0.4]) for k in range(4)]
+    view.items(eyes[0], objects)  # the cell's textures
+
+    def gpu_frame(e):
+        view.items(e, objects)
+        out = gmesh.output((0,))["morphed"]
+        out.read()  # waits for the compute pass
+
+    gpu_s = np.median([_timed(lambda: gpu_frame(e)) for e in eyes[1:]])
+    points = view.moving_geometry["Floor"].mesh.positions  # identity matrix: object = world space
+    cache.morph(points, eyes[0])
+    cpu_s = np.median([_timed(lambda: cache.morph(points, e)) for e in eyes[1:3]])
+    return len(points), gpu_s, cpu_s
+
+
+def run():
+    with tempfile.TemporaryDirectory() as tmp:
+        header("GPU morph rate, moving vertices, 8 corner locations (llvmpipe: software GPU on the same 2 cores)")
+        for label, n in (("100k", 317), ("1M", 1000)):
+            folder = Path(tmp) / f"rate_{label}"
+            folder.mkdir()
+            count, gpu_s, cpu_s = _morph_rates(n, folder)
+            row(f"{count:,} vertices: GPU compute morph", count / gpu_s, "vertices/s", 20_000, "paper 20,000/s")
+            row(f"{count:,} vertices: numpy morph (2 threads)", count / cpu_s, "vertices/s", 20_000, "paper 20,000/s")
+            row(f"{count:,} vertices: GPU over numpy", cpu_s / gpu_s, "x")
+            row(f"{count:,} vertices: GPU frame morph time", gpu_s * 1000, "ms")
+        for label, n in (("50k", 159), ("500k", 501)):
+            for dynamic in (False, True):
+                kind = "moving" if dynamic else "static"
+                folder = Path(tmp) / f"{label}_{kind}"
+                folder.mkdir()
+                r = _one_size(n, dynamic, folder)
+                tri = r["GPU"]["triangles"]
+                header(f"Live path, {kind} floor of ~{label} triangles ({tri:,} after refinement, "
+                       f"{r['GPU']['vertices']:,} vertices), 1920x1080 offscreen, llvmpipe")
+                for path in ("CPU", "GPU"):
+                    p = r[path]
+                    row(f"{path} path: frame (morph + upload + draw, GPU finished)", p["total"] * 1000, "ms")
+                    row(f"{path} path: its own per-frame work, no drawing", p["own"] * 1000, "ms")
+                    row(f"{path} path: cell change frame", p["change"] * 1000, "ms")
+                    row(f"{path} path: first frame after setup ({p['setup']:.2f} s setup)", p["first"] * 1000, "ms")
+                row("GPU path speed-up over CPU path, per frame", r["CPU"]["total"] / r["GPU"]["total"], "x")
+                row("cache load per location", r["load"] * 1000, "ms")
+                row("Embree tracing the frame's reflections directly", _embree_frame(n) * 1000, "ms")
