@@ -251,11 +251,13 @@ def _black_world(name):
     return w
 
 
-def render_positions(scene=None, camera=None, size=None, bounces: int = 8) -> PositionFrame:
+def render_positions(scene=None, camera=None, size=None, reflections: int = 8) -> PositionFrame:
     """The diffuse point every pixel sees (directly or via mirrors), the mirror mask and object ids.
 
-    ``size`` (W, H) defaults to the scene's output size; ``camera`` to the scene's camera; ``bounces``
-    is the most mirror reflections followed (a ray still on a mirror after that is background).
+    ``size`` (W, H) defaults to the scene's output size; ``camera`` to the scene's camera;
+    ``reflections`` is the most mirror reflections followed, as the add-on's ``bounces`` (a ray
+    still on a mirror after that is background). Cycles counts one fewer: a mirror seen with 0
+    glossy bounces already shows what it reflects.
     Positions are exact against the mesh to ~1e-6 units, except at grazing mirror pixels (reflected
     ray within ~3 degrees of the facet plane) where Cycles bends the shading normal (up to ~0.2 units).
 
@@ -263,6 +265,7 @@ def render_positions(scene=None, camera=None, size=None, bounces: int = 8) -> Po
     512^2 in all (the EXR read-back is ~15 ms at 256^2, ~50 ms at 512^2).
     """
     scene = scene or bpy.context.scene
+    bounces = reflections - 1
     layer = _target_layer(scene)
     geometry = [ob for ob in scene.objects if ob.type in GEOMETRY_TYPES]
     diffuse = sorted((ob for ob in geometry if not is_reflector(ob)), key=lambda ob: ob.name)

@@ -10,15 +10,15 @@ import gpu
 import numpy as np
 
 from . import scene as scn
-from .gpu import shaders
-from .gpu.renderer import as_matrix, set_surface
+from .gpu import envmap, shaders
 from .gpu.context import ensure_gpu
+from .gpu.diffuse import DiffusePass
 from .view import ReflectionView, surface_of
 
 @dataclass
 class Frame:
     colour: np.ndarray  # (H, W, 4) float32, row 0 at the bottom
-    reflector_ids: np.ndarray  # (H, W) int, -1 where no reflector is in front
+    reflector_ids: np.ndarray  # (H, W) int: the reflector each pixel shows, -1 where none is visible
 
 
 def camera_matrices(scene, camera, width, height, depsgraph):
@@ -27,9 +27,12 @@ def camera_matrices(scene, camera, width, height, depsgraph):
     return proj @ view, np.array(camera.matrix_world.translation)
 
 
-def render_camera(context, cache, camera=None, size=None, mode=shaders.SHADED, view: ReflectionView | None = None) -> Frame:
+def render_camera(context, cache, camera=None, size=None, mode=shaders.SHADED, view: ReflectionView | None = None,
+                  reflections: str = "morph", envmap_size: int = 512) -> Frame:
     """The camera's view with morphed reflections. ``mode`` POSITION writes world positions
-    (of the diffuse surface seen, directly or in a mirror) instead of colours."""
+    (of the diffuse surface seen, directly or in a mirror) instead of colours.
+    ``reflections="envmap"`` shows the environment-map baseline on the mirrors instead (one
+    cube map per reflector, from its bounding-box centre)."""
     ensure_gpu()
     scene = context.scene
     camera = camera or scene.camera
@@ -42,47 +45,45 @@ def render_camera(context, cache, camera=None, size=None, mode=shaders.SHADED, v
     depsgraph = context.evaluated_depsgraph_get()
     view = view or ReflectionView(context, cache, depsgraph)
     view_proj, eye = camera_matrices(scene, camera, w, h, depsgraph)
+    background = view.background if mode == shaders.SHADED else (0.0, 0.0, 0.0, 0.0)
+    mesh, groups = scn.diffuse_geometry(scn.diffuse_objects(context), depsgraph)
+    diffuse = DiffusePass(mesh, [surface_of(g.material) for g in groups])
     offscreen = gpu.types.GPUOffScreen(w, h, format="RGBA32F")
     try:
         with offscreen.bind():
             fb = gpu.state.active_framebuffer_get()
-            fb.clear(color=view.background if mode == shaders.SHADED else (0.0, 0.0, 0.0, 0.0), depth=1.0)
-            _draw_diffuse(context, depsgraph, view_proj, mode)
+            fb.clear(color=background, depth=1.0)
+            diffuse.draw(view_proj, mode)
+            scene_depth = np.empty(w * h, np.float32)
+            fb.read_depth(0, 0, w, h, data=gpu.types.Buffer("FLOAT", w * h, scene_depth))
         # The reflection passes bind their own targets; the composite goes into the offscreen.
-        target = view.renderer.reflections(view_proj, (w, h), view.reflectors, view.items(eye, scene.objects),
-                                           view.background if mode == shaders.SHADED else (0, 0, 0, 0), mode)
+        target = view.renderer.reflections(view_proj, (w, h), view.reflectors,
+                                           view.items(eye, scene.objects) if reflections == "morph" else [],
+                                           background, mode, view.levels)
+        if reflections == "envmap":
+            probes = [(envmap.render_faces(diffuse, _probe(ob, depsgraph), envmap_size, mode, background), mirror)
+                      for ob, mirror in zip(scn.reflector_objects(context), view.envmap_mirrors())]
         with offscreen.bind():
-            view.renderer.composite(view_proj, view.mirrors, target, passthrough=mode != shaders.SHADED)
-            fb = gpu.state.active_framebuffer_get()
+            if reflections == "envmap":
+                for faces, mirror in probes:
+                    envmap.composite(view_proj, eye, [mirror], faces, mode)
+            else:
+                view.renderer.composite(view_proj, view.mirrors, target, passthrough=mode != shaders.SHADED)
             colour = np.empty(w * h * 4, np.float32)
-            fb.read_color(0, 0, w, h, 4, 0, "FLOAT", data=gpu.types.Buffer("FLOAT", w * h * 4, colour))
-        ids = view.renderer._ids.read()[..., 0].astype(np.int64) - 1
+            gpu.state.active_framebuffer_get().read_color(0, 0, w, h, 4, 0, "FLOAT",
+                                                          data=gpu.types.Buffer("FLOAT", w * h * 4, colour))
+        ids = view.renderer.visible_reflectors(scene_depth.reshape(h, w))
     finally:
         offscreen.free()
     return Frame(colour.reshape(h, w, 4), ids)
 
 
-def _draw_diffuse(context, depsgraph, view_proj, mode):
-    from gpu_extras.batch import batch_for_shader
-
-    mesh, groups = scn.diffuse_geometry(scn.diffuse_objects(context), depsgraph)
-    if len(mesh.triangles) == 0:
-        return
-    sh = shaders.diffuse()
-    attrs = {"pos": mesh.positions.astype(np.float32), "nor": mesh.attributes["normal"].astype(np.float32),
-             "uv": mesh.attributes["uv"].astype(np.float32)}
-    white = gpu.types.GPUTexture((1, 1), format="RGBA32F", data=gpu.types.Buffer("FLOAT", 4, [1.0] * 4))
-    gpu.state.depth_test_set("LESS_EQUAL")
-    gpu.state.depth_mask_set(True)
-    sh.bind()
-    sh.uniform_float("view_proj", as_matrix(view_proj))
-    for g, group in enumerate(groups):
-        tris = mesh.triangles[mesh.labels == g]
-        batch = batch_for_shader(sh, "TRIS", attrs, indices=tris.astype(np.int32))
-        set_surface(sh, surface_of(group.material), mode, white)
-        batch.draw(sh)
-    gpu.state.depth_test_set("NONE")
-    gpu.state.depth_mask_set(False)
+def _probe(ob, depsgraph) -> np.ndarray:
+    """Where an environment map of a reflector is captured: its bounding-box centre."""
+    ev = ob.evaluated_get(depsgraph)
+    box = np.array([tuple(c) for c in ev.bound_box], float)
+    m = np.array(ev.matrix_world)
+    return box.mean(axis=0) @ m[:3, :3].T + m[:3, 3]
 
 
 def write_png(path, frame: Frame):

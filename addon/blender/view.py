@@ -37,11 +37,19 @@ def refined(cache, mesh: ReflectedMesh) -> ReflectedMesh:
     n = np.asarray(g.shape) - 1
     probes = sorted({int(g.index(n // 2))} | {int(g.index(n * np.array(c))) for c in np.ndindex(2, 2, 2)})
 
+    layers = cache.layers
+
     def limits(points):
-        return np.min([edge_limits(cache.project(points, i)) for i in probes], axis=0)
+        return np.stack([edge_limits(cache.project(points, i), layers) for i in probes], axis=1)
 
     diagonal = float(np.linalg.norm(cache.box[1] - cache.box[0]))
     return subdivide(mesh, limits, max_edge=diagonal / 48)
+
+
+def _merged(a: ReflectedMesh, b: ReflectedMesh, label_offset: int) -> ReflectedMesh:
+    return ReflectedMesh(np.concatenate([a.positions, b.positions]), np.concatenate([a.triangles, b.triangles + len(a.positions)]),
+                         {k: np.concatenate([a.attributes[k], b.attributes[k]]) for k in a.attributes},
+                         np.concatenate([a.labels, b.labels + label_offset]))
 
 
 def gpu_morph_available() -> bool:
@@ -68,15 +76,24 @@ class ReflectionView:
         self.cache = cache
         self.renderer = ReflectionRenderer()
         self.background = world_colour(context.scene)
-        self.reflectors, self.mirrors = [], []
+        self.reflectors, self.mirrors, self._reflector_data = [], [], []
         for k, ob in enumerate(scn.reflector_objects(context)):
             d = scn.mesh_data(ob, depsgraph)
             self.reflectors.append((k, ReflectionRenderer.reflector_batch(d.positions, d.triangles, "id")))
             tint = scn.material_of(ob, 0).colour if len(ob.material_slots) else (1.0, 1.0, 1.0, 1.0)
             self.mirrors.append((ReflectionRenderer.reflector_batch(d.positions, d.triangles, "mirror"), tint))
+            self._reflector_data.append((d, tint))
         diffuse = scn.diffuse_objects(context)
         mesh, groups = scn.diffuse_geometry([ob for ob in diffuse if not ob.reflmorph.dynamic], depsgraph)
-        self.static_geometry = Geometry(refined(cache, mesh), [surface_of(g.material) for g in groups])
+        surfaces = [surface_of(g.material) for g in groups]
+        # The reflectors themselves, as seen in reflections: portals onto the next bounce.
+        reflectors = scn.reflector_objects(context)
+        portal_mesh, portal_groups = scn.diffuse_geometry(reflectors, depsgraph)
+        index = {ob.name: k for k, ob in enumerate(reflectors)}
+        mesh = _merged(mesh, portal_mesh, len(surfaces))
+        surfaces += [Surface(portal=index[g.object_name]) for g in portal_groups]
+        self.static_geometry = Geometry(refined(cache, mesh), surfaces)
+        self.levels = cache.settings.bounces
         self.moving_geometry = {ob.name: self._moving(ob, depsgraph) for ob in diffuse if ob.reflmorph.dynamic}
         self.path = "GPU" if path in ("AUTO", "GPU") and gpu_morph_available() else "CPU"
         self._drawers()
@@ -86,11 +103,16 @@ class ReflectionView:
             from .gpu.gpu_morph import GpuMesh, GpuMorph
 
             self.gpu = GpuMorph(self.cache)
-            self.gpu_meshes = {name: GpuMesh.upload(g.mesh) for name, g in self.moving_geometry.items()}
-            self.gpu_static = GpuMesh.upload(self.static_geometry.mesh)
+            self.gpu_meshes = {name: GpuMesh.upload(g) for name, g in self.moving_geometry.items()}
+            self.gpu_static = GpuMesh.upload(self.static_geometry)
         else:
             self.static = StaticReflections(self.cache, self.static_geometry)
             self.moving = {name: MovingReflections(self.cache, g) for name, g in self.moving_geometry.items()}
+
+    def envmap_mirrors(self) -> list:
+        """(batch, tint) of each reflector with its shading normals, for the environment map."""
+        return [(ReflectionRenderer.reflector_batch(d.positions[d.triangles].reshape(-1, 3), None, "envmap",
+                                                    d.corner_normals.reshape(-1, 3)), tint) for d, tint in self._reflector_data]
 
     @property
     def description(self) -> str:
@@ -136,6 +158,6 @@ class ReflectionView:
     def draw(self, view_proj, size, eye, objects, mode=0, passthrough=False):
         """Passes 1-3 into the bound framebuffer; returns the reflection target (for reading)."""
         target = self.renderer.reflections(view_proj, size, self.reflectors, self.items(eye, objects),
-                                           self.background if mode == 0 else (0, 0, 0, 0), mode)
+                                           self.background if mode == 0 else (0, 0, 0, 0), mode, self.levels)
         self.renderer.composite(view_proj, self.mirrors, target, passthrough)
         return target

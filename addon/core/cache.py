@@ -38,6 +38,12 @@ class Cache:
         return self.manifest["stats"]
 
     @property
+    def reflector_box(self) -> tuple[np.ndarray, np.ndarray]:
+        """Bounds of all reflectors."""
+        b = np.array([r["bounds"] for r in self.manifest["reflectors"]], np.float64)
+        return b[:, 0].min(axis=0), b[:, 1].max(axis=0)
+
+    @property
     def layers(self) -> list[tuple[int, ...]]:
         """Every layer that occurs at some location."""
         seen = {tuple(l) for loc in self.manifest["locations"] for l in loc["layers"]}
@@ -116,17 +122,20 @@ class Cache:
 
         return _in_parallel(chunk, np.asarray(points, np.float64))
 
-    def static(self, points) -> "StaticPoints":
-        return StaticPoints(self, points)
+    def static(self, points, owner=None) -> "StaticPoints":
+        """Points that do not move; ``owner``: the reflector each lies on, -1 for none (see
+        LocationProjector.project)."""
+        return StaticPoints(self, points, owner)
 
 
 class StaticPoints:
     """Points that do not move: their projections are computed once per location and kept, so
     a frame costs only the blend (or, on the GPU, nothing but uploading a cell's corners)."""
 
-    def __init__(self, cache: Cache, points, capacity: int = 64):
+    def __init__(self, cache: Cache, points, owner=None, capacity: int = 64):
         self.cache = cache
         self.points = np.asarray(points, np.float64)
+        self.owner = None if owner is None else np.asarray(owner)
         self.capacity = capacity
         self._done: OrderedDict[int, list[Projection]] = OrderedDict()
         self._known: dict[tuple, np.ndarray] = {}
@@ -143,7 +152,7 @@ class StaticPoints:
 
         def chunk(sel):
             guesses = {l: g[sel] for l, g in morph.guesses_from(known, projector).items()} if known else None
-            return projector.project(self.points[sel], guesses)
+            return projector.project(self.points[sel], guesses, None if self.owner is None else self.owner[sel])
 
         projections = _in_parallel(chunk, np.arange(len(self.points)))
         morph.remember(self._known, projections)
@@ -187,7 +196,7 @@ def _in_parallel(fn, items: np.ndarray) -> list[Projection]:
 def _join(parts: list[Projection]) -> Projection:
     first = parts[0]
     cat = {f: (None if getattr(first, f) is None else np.concatenate([getattr(p, f) for p in parts]))
-           for f in ("valid", "reflection_point", "depth", "virtual_point", "pixel", "eye_jacobian", "path_gradient", "footprint")}
+           for f in ("valid", "reflection_point", "depth", "virtual_point", "pixel", "eye_jacobian", "path_gradient", "footprint", "along")}
     return Projection(first.layer, **cat)
 
 

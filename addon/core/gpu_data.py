@@ -4,11 +4,12 @@ Per layer:
 - ``maps`` (2, W, W, 4) float32, two texture layers: (S.xyz, path before S) and (R.xyz,
   segment length) per texel; the path is -1 where the texel is not in the layer (its values
   are still finite, padded from the neighbours, so a Newton step that strays stays finite);
-- ``seeds`` (G, G, G, 3, 4) float32 over the scene box, [z, y, x]: where to start Newton for a
-  point in each cell. Texel 0 = (ci, cj, status, 0) with status 1 = the cell centre's own
-  solution, 0.5 = only its closest seed ray, 0 = nothing; texels 1, 2 = d ci / dP and
-  d cj / dP at the centre (status 1), so a point starts at the centre's answer moved to
-  first order: a Newton step or two from its own.
+- ``seeds`` (2, G, G, G, 3, 4) float32, two grids [grid, z, y, x]: over the scene box, and a
+  finer one around the reflectors (where reflected rays crowd); a point uses the finer one
+  when it is inside. Per cell: where to start Newton for a point in it. Texel 0 = (ci, cj,
+  status, 0) with status 1 = the cell centre's own solution, 0.5 = only its closest seed ray,
+  0 = nothing; texels 1, 2 = d ci / dP and d cj / dP at the centre (status 1), so a point
+  starts at the centre's answer moved to first order: a Newton step or two from its own.
 """
 
 from __future__ import annotations
@@ -20,6 +21,15 @@ import numpy as np
 from .projection import LocationProjector, pixel_gradient
 
 SEED_GRID = 32
+# The fine seed grid covers the reflectors' bounds grown by this share of their size per side.
+FINE_MARGIN = 0.25
+
+
+def fine_box(reflector_box, scene_box):
+    """The fine seed grid's box: around the reflectors, inside the scene box."""
+    lo, hi = (np.asarray(b, np.float64) for b in reflector_box)
+    pad = FINE_MARGIN * (hi - lo) + 1e-6
+    return np.maximum(lo - pad, scene_box[0]), np.minimum(hi + pad, scene_box[1])
 
 
 @dataclass
@@ -38,9 +48,10 @@ def seed_centres(box, grid: int = SEED_GRID) -> np.ndarray:
     return lo + np.stack([x.ravel(), y.ravel(), z.ravel()], axis=1) * (hi - lo)
 
 
-def gpu_layers(projector: LocationProjector, grid: int = SEED_GRID) -> list[GpuLayer]:
-    box = (projector.octree.lo, projector.octree.hi)
-    centres = seed_centres(box, grid)
+def gpu_layers(projector: LocationProjector, fine, grid: int = SEED_GRID) -> list[GpuLayer]:
+    """``fine``: the box of the fine seed grid (fine_box)."""
+    boxes = [(projector.octree.lo, projector.octree.hi), fine]
+    centres = np.concatenate([seed_centres(b, grid) for b in boxes])
     projections = projector.project(centres)
     table = projector.patches
     out = []
@@ -59,5 +70,5 @@ def gpu_layers(projector: LocationProjector, grid: int = SEED_GRID) -> list[GpuL
         seeds[rest[has], 0, :2] = projector.seed_pixel[seed[has]]
         seeds[rest[has], 0, 2] = 0.5
         first = projector.layers.index((layer[0],))
-        out.append(GpuLayer(layer, first, maps, seeds.reshape(grid, grid, grid, 3, 4)))
+        out.append(GpuLayer(layer, first, maps, seeds.reshape(2, grid, grid, grid, 3, 4)))
     return out

@@ -25,6 +25,11 @@ def trace_location(eye, reflectors, primary: list[Tracer], secondary: Tracer, bo
     reflector, whatever is in front (occlusion is the viewport's depth test, not the cache's),
     so the cache depends on reflectors only and diffuse objects may move freely.
     ``secondary`` holds all reflectors (geometry id = reflector index) for the bounces.
+
+    Every segment runs to the scene box, also past a reflector it hits: a reflector in the way
+    hides what lies behind it by the renderer's depth test (it is drawn in the reflection as a
+    *portal* onto the next bounce's layer), so that what a layer shows does not jump where
+    another mirror's outline passes. A hit still starts the next bounce's segment.
     """
     eye = np.asarray(eye, dtype=np.float64)
     lo, hi = box
@@ -47,17 +52,16 @@ def trace_location(eye, reflectors, primary: list[Tracer], secondary: Tracer, bo
         for b in range(1, bounces + 1):
             out = incoming - 2 * np.einsum("nd,nd->n", incoming, normal)[:, None] * normal
             out /= np.linalg.norm(out, axis=1, keepdims=True)
+            exit_t = box_exit(start, out, lo, hi)
+            layer_ids = _layer_ids(code, b, len(reflectors), layers)
+            planes.append(Plane.from_rays(k, b, size, pix, start, out, exit_t, layer_ids))
+            if b == bounces:
+                break
             side = np.sign(np.einsum("nd,nd->n", out, geometric))[:, None]
             nxt = secondary.intersect(start + eps * side * geometric, out)
-            exit_t = box_exit(start, out, lo, hi)
-            ends_on_mirror = nxt.hit & (nxt.t + eps <= exit_t)
-            length = np.where(ends_on_mirror, nxt.t + eps, exit_t)
-            layer_ids = _layer_ids(code, b, len(reflectors), layers)
-            planes.append(Plane.from_rays(k, b, size, pix, start, out, length, layer_ids))
-            cont = ends_on_mirror & (b < bounces)
-            if not cont.any():
+            idx = np.nonzero(nxt.hit & (nxt.t + eps <= exit_t))[0]
+            if len(idx) == 0:
                 break
-            idx = np.nonzero(cont)[0]
             code = code[idx] * len(reflectors) + nxt.mesh[idx]
             pix, incoming = pix[idx], out[idx]
             start, normal, geometric = nxt.point[idx], nxt.normal[idx], nxt.geometric[idx]

@@ -31,6 +31,10 @@ TRUST_PIXELS = 6.0
 CONVERGED_PIXELS = 1e-3
 # Converged when the point is this close to the solved ray, in ray-map pixels.
 RESIDUAL_PIXELS = 0.01
+# A point on a reflector is trivially its own reflection in a layer that ends on that
+# reflector (no distance after the last bounce); such a solution is no image of it. Share of
+# the scene box diagonal under which the distance counts as none.
+TRIVIAL_SHARE = 1e-3
 
 
 @dataclass
@@ -46,6 +50,7 @@ class Projection:
     eye_jacobian: np.ndarray | None = None  # (N, 3, 3) d reflection_point / d eye (locations only)
     path_gradient: np.ndarray | None = None  # (N, 3) d (depth - |reflection_point - eye|) / d eye
     footprint: np.ndarray | None = None  # (N,) distance between neighbouring rays at the point
+    along: np.ndarray | None = None  # (N,) distance from the last bounce to the point
 
 
 @dataclass
@@ -57,11 +62,12 @@ class _Solution:
     jacobian: np.ndarray
     path_gradient: np.ndarray
     footprint: np.ndarray
+    along: np.ndarray  # distance along the last segment
 
     @classmethod
     def empty(cls, n):
         return cls(np.zeros(n, bool), np.full((n, 2), np.nan), np.full((n, 3), np.nan), np.full(n, np.nan),
-                   np.zeros((n, 3, 3)), np.zeros((n, 3)), np.full(n, np.nan))
+                   np.zeros((n, 3, 3)), np.zeros((n, 3)), np.full(n, np.nan), np.full(n, np.nan))
 
     def assign(self, idx, other: "_Solution"):
         for f in fields(self):
@@ -71,7 +77,7 @@ class _Solution:
         d = self.reflection_point - eye
         unit = d / np.linalg.norm(d, axis=1, keepdims=True)
         return Projection(layer, self.valid, self.reflection_point, self.depth, eye + unit * self.depth[:, None],
-                          self.pixel, self.jacobian, self.path_gradient, self.footprint)
+                          self.pixel, self.jacobian, self.path_gradient, self.footprint, self.along)
 
 
 class LocationProjector:
@@ -90,12 +96,12 @@ class LocationProjector:
         self.seed_pixel = np.stack([(t % (w * w)) // w, t % w], axis=1).astype(np.float32)
         self._gpu_layers = None
 
-    def gpu_layers(self):
+    def gpu_layers(self, fine_box):
         """This location's data for a GPU projection (gpu_data.py), computed once."""
         if self._gpu_layers is None:
             from .gpu_data import gpu_layers
 
-            self._gpu_layers = gpu_layers(self)
+            self._gpu_layers = gpu_layers(self, fine_box)
         return self._gpu_layers
 
     @property
@@ -115,11 +121,15 @@ class LocationProjector:
         best[first >= 0] = seed[first[first >= 0]]
         return best, np.sqrt(dist2)
 
-    def project(self, points, guesses: dict | None = None) -> list[Projection]:
+    def project(self, points, guesses: dict | None = None, owner=None) -> list[Projection]:
         """Project points in every layer of this location.
 
         ``guesses`` maps a layer tuple to (N, 2) ray-map coordinates to start from (NaN = none);
-        points without a guess, or whose guess does not converge, start from the octree.
+        points without a guess, or whose guess does not converge, start from the octree, and in
+        a first-bounce layer, failing that, from their own place in the map (a point next to
+        the mirror is nearly its own reflection). ``owner`` (N,) names the reflector each point
+        lies on (-1: none); in a layer that ends on that reflector the point's trivial solution
+        is not kept (the renderer draws reflectors in reflections, as portals).
         """
         P = np.asarray(points, np.float64)
         out = []
@@ -131,6 +141,15 @@ class LocationProjector:
             retry = np.nonzero(~res.valid & np.isfinite(start[:, 0]))[0]
             if len(retry):
                 res.assign(retry, self._solve(P[retry], l, np.full((len(retry), 2), np.nan, np.float32)))
+            last = np.nonzero(~res.valid)[0]
+            if len(layer) == 1 and len(last):
+                ci, cj, front = self.rays.cameras[layer[0]].project(P[last])
+                last = last[front]
+                own = np.stack([ci[front], cj[front]], axis=1).astype(np.float32)
+                res.assign(last, self._solve(P[last], l, own))
+            if owner is not None:
+                diagonal = float(np.linalg.norm(self.octree.hi - self.octree.lo))
+                res.valid &= ~((np.asarray(owner) == layer[-1]) & (res.along < TRIVIAL_SHARE * diagonal))
             out.append(res.to_projection(layer, self.rays.eye))
         return out
 
@@ -143,8 +162,9 @@ class LocationProjector:
         sol = _Solution.empty(len(P))
         run = np.nonzero(np.isfinite(start[:, 0]))[0]
         if len(run):
-            first = self.layers.index((self.layers[l][0],))
-            sol.assign(run, newton(self.patches, l, first, P[run], start[run], self.rays.eye))
+            layer = self.layers[l]
+            chain = [self.layers.index(layer[:j]) for j in range(1, len(layer) + 1)]
+            sol.assign(run, newton(self.patches, chain, P[run], start[run], self.rays.eye))
         return sol
 
 
@@ -192,12 +212,15 @@ def _cross(a, b):
     return np.stack([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
 
-def newton(table: PatchTable, layer: int, first_layer: int, P, start, eye) -> _Solution:
+def newton(table: PatchTable, chain: list[int], P, start, eye) -> _Solution:
     """Solve S(ci, cj) + t R(ci, cj) = P on one layer's patches from ``start`` (n, 2).
 
-    ``first_layer`` is the first-bounce layer of the same map, which gives the reflection point.
-    Vectors are component-major (3, n) throughout: that layout makes the solver ~5x faster.
+    ``chain`` lists the layer and the layers of its path so far, first bounce first (for
+    (k, m): [(k,), (k, m)]): the first gives the reflection point, all of them its eye
+    derivative. Vectors are component-major (3, n) throughout: that layout makes the solver
+    ~5x faster.
     """
+    layer = chain[-1]
     P32 = np.ascontiguousarray(P.T, dtype=np.float32)
     ci = start[:, 0].astype(np.float32)
     cj = start[:, 1].astype(np.float32)
@@ -233,21 +256,15 @@ def newton(table: PatchTable, layer: int, first_layer: int, P, start, eye) -> _S
         inside = (fu >= -1e-4) & (fu <= 1 + 1e-4) & (fv >= -1e-4) & (fv <= 1 + 1e-4)
         valid = (table.valid[cell] & inside & (np.sqrt(_dot(F, F)) <= RESIDUAL_PIXELS * footprint)
                  & (along >= -footprint) & (along <= length + footprint))
-        if layer == first_layer:
-            A = S
-            jac = _eye_jacobian(Su, Sv, Ju, Jv, R, t, S, eye)
-            # The path on from A is |P - A|: it shortens along the unit ray for A's motion.
-            ray = R / np.sqrt(_dot(R, R))
-            grad = -np.einsum("in,ikn->kn", ray, jac)
-        else:
-            A = _patch(table.hot, cell + (first_layer - layer) * table.cells_per_layer, fu, fv)[0]
-            jac = np.zeros((3, 3, len(t)), np.float32)  # not modelled beyond the first bounce
-            grad = np.zeros((3, len(t)), np.float32)
+        local = cell - layer * table.cells_per_layer
+        segments = [_patch(table.hot, local + l * table.cells_per_layer, fu, fv) for l in chain]
+        A = segments[0][0]
+        jac, grad = _eye_derivatives(segments, Ju, Jv, R, t, eye)
         depth = _scalar_patch(table.aux, 0, cell, fu, fv) + along
         valid &= np.isfinite(depth) & np.isfinite(A).all(axis=0) & np.isfinite(jac).all(axis=(0, 1))
     return _Solution(valid, np.stack([ci, cj], axis=1).astype(np.float64), A.T.astype(np.float64),
                      depth.astype(np.float64), np.nan_to_num(jac.transpose(2, 0, 1)).astype(np.float64),
-                     np.nan_to_num(grad.T).astype(np.float64), footprint.astype(np.float64))
+                     np.nan_to_num(grad.T).astype(np.float64), footprint.astype(np.float64), along.astype(np.float64))
 
 
 def pixel_gradient(table: PatchTable, layer: int, P, pixel) -> np.ndarray:
@@ -271,24 +288,65 @@ def _solve3(a, b, c, y):
     return _dot(y, bc) / det, _dot(a, _cross(y, c)) / det, _dot(a, _cross(b, y)) / det
 
 
-def _eye_jacobian(Su, Sv, Ju, Jv, R, t, A, eye):
-    """d A / d eye, (3, 3, n): row i, column k = d A_i / d eye_k.
+def _unit(x):
+    return x / np.sqrt(_dot(x, x))
 
-    Moving the eye turns the incoming direction d at each mirror point, so the reflected
-    direction changes by dR = (I - 2 N N^T) dd with dd = -(I - d d^T) dE / |A - E|; keeping
-    S + t R = P then moves (ci, cj, t) by J^-1 (t M dE), J the Newton Jacobian.
+
+def _dot_k(a, B):
+    """a (3, n) dotted with each column of B (3, 3, n): (3, n)."""
+    return np.einsum("in,ikn->kn", a, B)
+
+
+def _eye_derivatives(segments, Ju, Jv, R, t, eye):
+    """d A / d eye (3, 3, n; row i, column k = d A_i / d eye_k) and d (path after A) / d eye.
+
+    Moving the eye by dE turns the ray arriving at the (fixed) first mirror point S1 by
+    dd = -(I - d d^T) dE / |S1 - E|, so its reflection turns by dR = (I - 2 N N^T) dd. At each
+    further mirror the ray's hit slides in that mirror's tangent plane,
+        dS' = (I - R N'^T / (N' . R)) (dS + s dR),
+    its normal turns with the mirror's curvature (shape operator from the patch: dN' = K dS'),
+    and the reflection turns by dR' = (I - 2 N' N'^T) dR - 2 (N' (R . dN') + (R . N') dN').
+    Keeping S + t R = P on the last segment then moves (ci, cj, t) by -J^-1 (dS + t dR), J the
+    Newton Jacobian, and A = S1(ci, cj) with it. Normals come from the stored rays (the
+    bisector of the incoming and outgoing directions). By Fermat's principle the path length
+    from the eye changes by -d . dE, so the path after A changes by -d . dA.
     """
-    to = A - eye.astype(np.float32)[:, None]
+    S1, S1u, S1v, R1 = segments[0][:4]
+    to = S1 - eye.astype(np.float32)[:, None]
     dist = np.sqrt(_dot(to, to))
     d = to / dist
-    n = R / np.sqrt(_dot(R, R)) - d
-    n = n / np.sqrt(_dot(n, n))
-    out = np.empty((3, 3, len(t)), np.float32)
+    r_prev = _unit(R1)
+    n1 = _unit(r_prev - d)
+    eye_basis = np.eye(3, dtype=np.float32)[:, :, None]
+    dd = -(eye_basis - d[:, None, :] * d[None, :, :]) / dist
+    dR = dd - 2 * n1[:, None, :] * _dot_k(n1, dd)[None]
+    dS = np.zeros_like(dR)
+    for previous, segment in zip(segments, segments[1:]):
+        S, Su, Sv, Rj = segment[:4]
+        r = _unit(Rj)
+        m = r - r_prev
+        m_len = np.sqrt(_dot(m, m))
+        n = m / m_len
+        q = dS + np.sqrt(_dot(S - previous[0], S - previous[0])) * dR
+        dS = q - r_prev[:, None, :] * (_dot_k(n, q) / _dot(n, r_prev))[None]
+        # Shape operator: (du, dv) of the tangent move, then the normal's change along them.
+        a, b, c = _dot(Su, Su), _dot(Su, Sv), _dot(Sv, Sv)
+        gu, gv = _dot_k(Su, dS), _dot_k(Sv, dS)
+        det = a * c - b * b
+        du, dv = (c * gu - b * gv) / det, (a * gv - b * gu) / det
+        normal_change = []
+        for k in (4, 5):  # d/du and d/dv of the bisector of this and the previous direction
+            dr = (segment[k] - r * _dot(r, segment[k])) / np.sqrt(_dot(Rj, Rj))
+            dp = (previous[k] - r_prev * _dot(r_prev, previous[k])) / np.sqrt(_dot(previous[3], previous[3]))
+            dm = dr - dp
+            normal_change.append((dm - n * _dot(n, dm)) / m_len)
+        dN = normal_change[0][:, None, :] * du[None] + normal_change[1][:, None, :] * dv[None]
+        dR = (dR - 2 * n[:, None, :] * _dot_k(n, dR)[None]
+              - 2 * (n[:, None, :] * _dot_k(r_prev, dN)[None] + _dot(r_prev, n)[None, None, :] * dN))
+        r_prev, previous = r, segment
+    rhs = -(dS + t[None, None, :] * dR)
+    jac = np.empty((3, 3, len(t)), np.float32)
     for k in range(3):
-        ek = np.zeros((3, 1), np.float32)
-        ek[k] = 1.0
-        q = ek - d * d[k]  # (I - d d^T) e_k
-        q = q - 2 * n * _dot(n, q)  # (I - 2 n n^T) q
-        du, dv, _ = _solve3(Ju, Jv, R, q * (t / dist))
-        out[:, k] = Su * du + Sv * dv
-    return out
+        du, dv, _ = _solve3(Ju, Jv, R, rhs[:, k])
+        jac[:, k] = S1u * du + S1v * dv
+    return jac, -_dot_k(d, jac)

@@ -39,19 +39,20 @@ class ReflectedMesh:
 def subdivide(mesh: ReflectedMesh, limits, max_edge: float | None = None) -> ReflectedMesh:
     """Split edges until each is shorter than the limit at its ends.
 
-    ``limits(points)`` gives, per point, the longest edge allowed there (inf where no mirror
-    shows the point); it is asked again for every new vertex, so refinement follows what the
-    mirrors actually see. An edge with one end seen and one not straddles the edge of a
-    reflection: it is refined further (BOUNDARY_PIXELS) so that the dropped band stays thin.
-    Edges longer than ``max_edge`` (default: the longest limit of the mesh's vertices) are
-    split too, so that a big triangle whose corners are all unseen (a floor around a mirror
-    standing on it) still gets vertices where it is seen.
+    ``limits(points)`` gives, per point, the longest edge allowed there as seen from a few
+    probe eyes in each layer, (n, probes, layers), inf where the layer does not show the point
+    from that probe; it is asked again for every new vertex, so refinement follows what the
+    mirrors actually see. An edge with one end seen in a layer and the other not straddles the
+    edge of that reflection: it is refined further, to BOUNDARY_PIXELS, so that the band of
+    triangles dropped there stays thin. Edges longer than ``max_edge`` (default: the longest
+    limit) are split too, so that a big triangle whose corners are all unseen (a floor around
+    a mirror standing on it) still gets vertices where it is seen.
     """
     P = np.asarray(mesh.positions, np.float64)
     T = np.asarray(mesh.triangles, np.int64)
     labels = np.asarray(mesh.labels, np.int64)
     attrs = {k: np.asarray(v, np.float64) for k, v in mesh.attributes.items()}
-    lim = np.asarray(limits(P), np.float64)
+    lim = _vertex_limits(limits(P))
     finite = lim[np.isfinite(lim)]
     cap = max_edge if max_edge is not None else (float(finite.max()) if len(finite) else np.inf)
     for _ in range(_MAX_ROUNDS):
@@ -59,10 +60,12 @@ def subdivide(mesh: ReflectedMesh, limits, max_edge: float | None = None) -> Ref
         key = np.minimum(e[..., 0], e[..., 1]) * len(P) + np.maximum(e[..., 0], e[..., 1])
         uniq, inv = np.unique(key.ravel(), return_inverse=True)
         a, b = uniq // len(P), uniq % len(P)
-        la, lb = lim[a], lim[b]
+        la, lb = lim[a], lim[b]  # (edges, layers)
         seen_a, seen_b = np.isfinite(la), np.isfinite(lb)
-        allowed = np.where(seen_a & seen_b, np.minimum(la, lb),
-                           np.where(seen_a | seen_b, np.fmin(la, lb) * (BOUNDARY_PIXELS / EDGE_PIXELS), cap))
+        boundary = seen_a != seen_b
+        per_layer = np.fmin(la, lb) * np.where(boundary, BOUNDARY_PIXELS / EDGE_PIXELS, 1.0)
+        allowed = per_layer.min(axis=1)
+        allowed = np.where(np.isfinite(allowed), allowed, cap)
         long = np.linalg.norm(P[a] - P[b], axis=1) > allowed
         if not long.any():
             break
@@ -72,11 +75,16 @@ def subdivide(mesh: ReflectedMesh, limits, max_edge: float | None = None) -> Ref
         new = (P[ea] + P[eb]) / 2
         P = np.concatenate([P, new])
         attrs = {k: np.concatenate([v, (v[ea] + v[eb]) / 2]) for k, v in attrs.items()}
-        lim = np.concatenate([lim, np.asarray(limits(new), np.float64)])
+        lim = np.concatenate([lim, _vertex_limits(limits(new))])
         T, parent = _split(T, mid[inv].reshape(-1, 3))
         labels = labels[parent]
     order = np.argsort(labels, kind="stable")  # each label's triangles contiguous again
     return ReflectedMesh(P, T[order], attrs, labels[order])
+
+
+def _vertex_limits(per_probe: np.ndarray) -> np.ndarray:
+    """(n, probes, layers) limits -> (n, layers): the tightest over the probes that see the point."""
+    return np.asarray(per_probe, np.float64).min(axis=1)
 
 
 def _split(T, m):
@@ -113,14 +121,14 @@ def _split(T, m):
     return np.concatenate(out), np.concatenate(parent)
 
 
-def edge_limits(projections, pixels: float = EDGE_PIXELS) -> np.ndarray:
-    """Per point, the longest edge that spans ``pixels`` rays in any layer it is seen in
-    (inf where no layer sees it)."""
-    lim = None
+def edge_limits(projections, layers, pixels: float = EDGE_PIXELS) -> np.ndarray:
+    """(n, len(layers)): per point and layer, the longest edge that spans ``pixels`` rays (inf
+    where the layer does not show the point, or the location has no such layer)."""
+    n = len(projections[0].valid) if projections else 0
+    out = np.full((n, len(layers)), np.inf)
     for p in projections:
-        here = np.where(p.valid & np.isfinite(p.footprint), pixels * p.footprint, np.inf)
-        lim = here if lim is None else np.minimum(lim, here)
-    return lim
+        out[:, layers.index(p.layer)] = np.where(p.valid & np.isfinite(p.footprint), pixels * p.footprint, np.inf)
+    return out
 
 
 def straddling(triangles: np.ndarray, pixel: np.ndarray | None, max_pixels: float = STRADDLE_PIXELS) -> np.ndarray:

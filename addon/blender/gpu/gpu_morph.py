@@ -15,7 +15,7 @@ import gpu
 import numpy as np
 
 from ...core import morph, projection
-from ...core.gpu_data import SEED_GRID
+from ...core.gpu_data import SEED_GRID, fine_box
 from ...core.reflected import STRADDLE_PIXELS
 from . import shaders
 from .renderer import DrawItem, as_matrix
@@ -25,7 +25,7 @@ LOCAL_SIZE = 64
 # What the morph writes per vertex and layer: (virtual point, seen), (ray-map pixel at the
 # heaviest corner, uv), (world position), (world normal).
 OUTPUTS = ("morphed", "pixels", "worlds", "normals")
-_PARAM_FLOATS = 56 + 8 * 16
+_PARAM_FLOATS = 64 + 8 * 16
 
 _PARAMS = """
 struct MorphParams {
@@ -34,7 +34,9 @@ struct MorphParams {
   vec4 eye;            /* xyz, w: least weight share that shows a point */
   vec4 box_lo;         /* xyz: scene box, w: seed grid cells per axis */
   vec4 box_hi;         /* xyz, w: ray map size */
-  vec4 info;           /* x: first-order layer (1/0), y: heaviest corner, z: vertex count */
+  vec4 info;           /* x: bounces of the layer, y: heaviest corner, z: vertex count, w: last reflector */
+  vec4 fine_lo;        /* xyz: the fine seed grid's box (around the reflectors), w: no distance */
+  vec4 fine_hi;
   vec4 camera[32];     /* per corner: (forward, x0), (right, x1), (up, y0), (origin, y1) of its ray map */
 };
 """
@@ -73,14 +75,17 @@ vec3 solve3(vec3 a, vec3 b, vec3 c, vec3 y)
   return vec3(dot(y, bc), dot(a, cross(y, c)), dot(a, cross(b, y))) / det;
 }
 
-/* Where corner c's seed grid says to start for point x (status < 0.25: nowhere). */
+/* Where corner c's seed grids say to start for point x (status < 0.25: nowhere): the fine grid
+   around the reflectors when x is inside it, else the one over the scene box. */
 vec3 seed_for(int c, vec3 x)
 {
   int G = int(P.box_lo.w);
-  vec3 rel = (x - P.box_lo.xyz) / (P.box_hi.xyz - P.box_lo.xyz) * float(G);
+  bool fine = all(greaterThanEqual(x, P.fine_lo.xyz)) && all(lessThan(x, P.fine_hi.xyz));
+  vec3 lo = fine ? P.fine_lo.xyz : P.box_lo.xyz, hi = fine ? P.fine_hi.xyz : P.box_hi.xyz;
+  vec3 rel = (x - lo) / (hi - lo) * float(G);
   ivec3 cell = clamp(ivec3(floor(rel)), ivec3(0), ivec3(G - 1));
-  vec3 centre = P.box_lo.xyz + (vec3(cell) + 0.5) / float(G) * (P.box_hi.xyz - P.box_lo.xyz);
-  ivec3 at = ivec3(3 * cell.x, cell.y, cell.z + G * c);
+  vec3 centre = lo + (vec3(cell) + 0.5) / float(G) * (hi - lo);
+  ivec3 at = ivec3(3 * cell.x, cell.y, cell.z + G * (fine ? 8 + c : c));
   vec4 s = texelFetch(seeds, at, 0);
   if (s.z > 0.75) {
     vec3 gi = texelFetch(seeds, at + ivec3(1, 0, 0), 0).xyz, gj = texelFetch(seeds, at + ivec3(2, 0, 0), 0).xyz;
@@ -102,11 +107,12 @@ vec2 map_coords(int c, vec3 a)
 
 struct Corner { bool ok; vec3 A; float after; vec2 pixel; mat3 J; vec3 grad; };
 
-Corner newton(int c, vec3 x, vec2 uv);
+Corner newton(int c, vec3 x, vec2 uv, float owner);
 
 /* As LocationProjector.project with guesses: start from the previous corner's answer moved into
-   this corner's map, else from the seed grid, else from the point's own place in the map. */
-Corner project_at(int c, vec3 x, bool have_previous, vec3 previous)
+   this corner's map, else from the seed grid, else (first bounce) from the point's own place in
+   the map. */
+Corner project_at(int c, vec3 x, bool have_previous, vec3 previous, float owner)
 {
   vec2 starts[3];
   int n = 0;
@@ -117,10 +123,12 @@ Corner project_at(int c, vec3 x, bool have_previous, vec3 previous)
   if (s.z > 0.25) {
     starts[n++] = s.xy;
   }
-  starts[n++] = map_coords(c, x);
+  if (P.info.x < 1.5) {
+    starts[n++] = map_coords(c, x);
+  }
   Corner k;
   for (int i = 0; i < n; i++) {
-    k = newton(c, x, starts[i]);
+    k = newton(c, x, starts[i], owner);
     if (k.ok) {
       break;
     }
@@ -128,7 +136,7 @@ Corner project_at(int c, vec3 x, bool have_previous, vec3 previous)
   return k;
 }
 
-Corner newton(int c, vec3 x, vec2 uv)
+Corner newton(int c, vec3 x, vec2 uv, float owner)
 {
   Corner out_c;
   out_c.ok = false;
@@ -155,32 +163,50 @@ Corner newton(int c, vec3 x, vec2 uv)
   float along = t * length(pt.R);
   int W = int(P.box_hi.w);
   bool inside = all(greaterThanEqual(uv, vec2(0.0))) && all(lessThanEqual(uv, vec2(float(W - 1))));
-  out_c.ok = pt.ok && inside && length(F) <= RESIDUAL * footprint && along >= -footprint && along <= pt.len + footprint;
+  out_c.ok = pt.ok && inside && length(F) <= RESIDUAL * footprint && along >= -footprint && along <= pt.len + footprint
+             /* a point of the layer's last reflector is not its own image (projection.TRIVIAL_SHARE) */
+             && !(abs(owner - P.info.w) < 0.25 && along < P.fine_lo.w);
   if (!out_c.ok) {
     return out_c;
   }
   vec3 E = P.corner_eye[c].xyz;
-  if (P.info.x > 0.5) {
-    out_c.A = pt.S;
-    /* d A / d eye, as projection._eye_jacobian */
-    vec3 to = pt.S - E;
-    float dist = length(to);
-    vec3 dir = to / dist;
-    vec3 n = normalize(normalize(pt.R) - dir);
-    for (int k = 0; k < 3; k++) {
-      vec3 q = -dir * dir[k];
-      q[k] += 1.0;
-      q -= 2.0 * n * dot(n, q);
-      vec3 z = solve3(Ju, Jv, pt.R, q * (t / dist));
-      out_c.J[k] = pt.Su * z.x + pt.Sv * z.y;  /* column k: d A / d eye_k */
+  Patch p1 = P.info.x > 1.5 ? patch_at(first_maps, c, uv) : pt;
+  out_c.A = p1.S;
+  /* d A / d eye and d (path after A) / d eye, as projection._eye_derivatives (up to 2 bounces) */
+  vec3 to = p1.S - E;
+  float dist = length(to);
+  vec3 dir = to / dist;
+  vec3 rp = normalize(p1.R);
+  vec3 n1 = normalize(rp - dir);
+  for (int k = 0; k < 3; k++) {
+    vec3 dd = -dir * dir[k];
+    dd[k] += 1.0;
+    dd = -dd / dist;
+    vec3 dR = dd - 2.0 * n1 * dot(n1, dd);
+    vec3 dS = vec3(0.0);
+    if (P.info.x > 1.5) {
+      vec3 r = normalize(pt.R);
+      vec3 m = r - rp;
+      float ml = length(m);
+      vec3 n = m / ml;
+      vec3 q = length(pt.S - p1.S) * dR;
+      dS = q - rp * (dot(n, q) / dot(n, rp));
+      float a = dot(pt.Su, pt.Su), b = dot(pt.Su, pt.Sv), cc = dot(pt.Sv, pt.Sv);
+      float det = a * cc - b * b;
+      float gu = dot(pt.Su, dS), gv = dot(pt.Sv, dS);
+      float du = (cc * gu - b * gv) / det, dv = (a * gv - b * gu) / det;
+      vec3 dmu = (pt.Ru - r * dot(r, pt.Ru)) / length(pt.R) - (p1.Ru - rp * dot(rp, p1.Ru)) / length(p1.R);
+      vec3 dmv = (pt.Rv - r * dot(r, pt.Rv)) / length(pt.R) - (p1.Rv - rp * dot(rp, p1.Rv)) / length(p1.R);
+      vec3 dN = ((dmu - n * dot(n, dmu)) * du + (dmv - n * dot(n, dmv)) * dv) / ml;
+      dR = (dR - 2.0 * n * dot(n, dR)) - 2.0 * (n * dot(rp, dN) + dot(rp, n) * dN);
     }
-    out_c.grad = -(transpose(out_c.J) * normalize(pt.R));
+    vec3 z = solve3(Ju, Jv, pt.R, -(dS + t * dR));
+    out_c.J[k] = p1.Su * z.x + p1.Sv * z.y;  /* column k: d A / d eye_k */
   }
-  else {
-    out_c.A = patch_at(first_maps, c, uv).S;
-    out_c.J = mat3(0.0);
-    out_c.grad = vec3(0.0);
+  if (P.info.x > 2.5) {
+    out_c.J = mat3(0.0);  /* not modelled past two bounces on the GPU */
   }
+  out_c.grad = -(transpose(out_c.J) * dir);
   out_c.after = pt.before + along - length(out_c.A - E);
   out_c.pixel = uv;
   return out_c;
@@ -196,6 +222,7 @@ void main()
   }
   ivec2 at = ivec2(v % WIDTH, v / WIDTH);
   vec4 a0 = texelFetch(attr0, at, 0), a1 = texelFetch(attr1, at, 0);
+  float owner = texelFetch(attr2, at, 0).x;
   vec3 x = (model * vec4(a0.xyz, 1.0)).xyz;
   float wsum = 0.0, after = 0.0, after_step = 0.0, total = 0.0;
   vec3 A = vec3(0.0), step = vec3(0.0);
@@ -209,7 +236,7 @@ void main()
     if (w <= 0.0 || P.has_layer[c / 4][c % 4] < 0.5) {
       continue;
     }
-    Corner k = project_at(c, x, have_previous, previous);
+    Corner k = project_at(c, x, have_previous, previous, owner);
     if (!k.ok) {
       continue;
     }
@@ -254,6 +281,7 @@ def morph_shader():
     info.sampler(2, "FLOAT_3D", "seeds")
     info.sampler(3, "FLOAT_2D", "attr0")
     info.sampler(4, "FLOAT_2D", "attr1")
+    info.sampler(5, "FLOAT_2D", "attr2")
     for slot, name in enumerate(OUTPUTS):
         info.image(slot, "RGBA32F", "FLOAT_2D", name, qualifiers={"WRITE"})
     for name, value in (("WIDTH", WIDTH), ("ITERATIONS", projection.ITERATIONS), ("TRUST", float(projection.TRUST_PIXELS)),
@@ -269,9 +297,9 @@ def draw_shader():
     triangle texture, so a triangle is kept or dropped whole (unseen or torn vertices)."""
     info = shaders.reflected_info("gpu")
     info.vertex_in(3, "FLOAT", "slot")  # unused value: a non-indexed draw needs one attribute
-    info.sampler(2, "FLOAT_2D", "triangles")
+    info.sampler(shaders.FIRST_EXTRA_SAMPLER, "FLOAT_2D", "triangles")
     for slot, name in enumerate(OUTPUTS):
-        info.sampler(3 + slot, "FLOAT_2D", name)
+        info.sampler(shaders.FIRST_EXTRA_SAMPLER + 1 + slot, "FLOAT_2D", name)
     info.define("WIDTH", str(WIDTH))
     info.define("STRADDLE", str(float(STRADDLE_PIXELS)))
     info.vertex_source("""
@@ -323,12 +351,13 @@ class GpuCell:
     def __init__(self, cache, cell):
         self.cell = cell.cell
         corners = cell.corners.tolist()
-        per_location = {i: {g.layer: g for g in _gpu_layers(cache, i)} for i in dict.fromkeys(corners)}
+        self.fine = fine_box(cache.reflector_box, cache.box)
+        per_location = {i: {g.layer: g for g in cache.location(i).gpu_layers(self.fine)} for i in dict.fromkeys(corners)}
         self.layers = sorted({l for d in per_location.values() for l in d}, key=lambda l: (len(l), l))
         w = cache.settings.ray_map
         empty_maps = np.zeros((2, w, w, 4), np.float32)
         empty_maps[0, ..., 3] = -1.0
-        empty_seeds = np.zeros((SEED_GRID,) * 3 + (3, 4), np.float32)
+        empty_seeds = np.zeros((2,) + (SEED_GRID,) * 3 + (3, 4), np.float32)
         self.textures = {}
         self.has_layer = {}
         self.cameras = {}
@@ -344,10 +373,11 @@ class GpuCell:
                 has.append(1.0 if g is not None else 0.0)
             maps_tex = _array_texture(np.concatenate(maps))
             first_tex = maps_tex if len(layer) == 1 else _array_texture(np.concatenate(firsts))
-            # Seeds of all corners stacked along z; each cell's 3 texels side by side along x.
-            s = np.concatenate(seeds)  # (8G, G, G, 3, 4) as [z, y, x, k]
-            s = s.reshape(8 * SEED_GRID, SEED_GRID, SEED_GRID * 3, 4)
-            seed_tex = gpu.types.GPUTexture((SEED_GRID * 3, SEED_GRID, 8 * SEED_GRID), format="RGBA32F",
+            # Seeds of all corners stacked along z (coarse grids, then fine ones); each cell's 3
+            # texels side by side along x.
+            s = np.stack(seeds, axis=1)  # (2, 8, G, G, G, 3, 4) as [grid, corner, z, y, x, k]
+            s = s.reshape(16 * SEED_GRID, SEED_GRID, SEED_GRID * 3, 4)
+            seed_tex = gpu.types.GPUTexture((SEED_GRID * 3, SEED_GRID, 16 * SEED_GRID), format="RGBA32F",
                                             data=gpu.types.Buffer("FLOAT", s.size, np.ascontiguousarray(s).ravel()))
             self.textures[layer] = (maps_tex, first_tex, seed_tex)
             self.has_layer[layer] = has
@@ -359,10 +389,6 @@ def _camera_rows(cam) -> np.ndarray:
     return np.array([[*cam.forward, x0], [*cam.right, x1], [*cam.up, y0], [*cam.origin, y1]], np.float32)
 
 
-def _gpu_layers(cache, index):
-    return cache.location(index).gpu_layers()
-
-
 @dataclass
 class GpuMesh:
     """One object's reflected geometry on the GPU (object space)."""
@@ -371,20 +397,23 @@ class GpuMesh:
     triangles: object  # texture: vertex indices per triangle
     attr0: object  # texture: position xyz, u
     attr1: object  # texture: normal xyz, v
+    attr2: object  # texture: the reflector the vertex lies on (-1: none)
     batch: object  # non-indexed, 3 vertices per triangle
     outputs: dict  # layer -> {output name: image}
 
     @classmethod
-    def upload(cls, mesh) -> "GpuMesh":
+    def upload(cls, geometry) -> "GpuMesh":
         from gpu_extras.batch import batch_for_shader
 
+        mesh = geometry.mesh
         n = len(mesh.positions)
         uv = mesh.attributes["uv"]
         attr0 = texture_2d(np.column_stack([mesh.positions, uv[:, 0]]).astype(np.float32))
         attr1 = texture_2d(np.column_stack([mesh.attributes["normal"], uv[:, 1]]).astype(np.float32))
+        attr2 = texture_2d(np.column_stack([geometry.vertex_owner(), np.zeros((n, 3))]).astype(np.float32))
         tris = texture_2d(np.column_stack([mesh.triangles, np.zeros(len(mesh.triangles))]).astype(np.float32))
         batch = batch_for_shader(draw_shader(), "TRIS", {"slot": np.zeros(3 * len(mesh.triangles), np.float32)})
-        return cls(n, tris, attr0, attr1, batch, {})
+        return cls(n, tris, attr0, attr1, attr2, batch, {})
 
     def output(self, layer) -> dict:
         if layer not in self.outputs:
@@ -410,8 +439,10 @@ class GpuMorph:
         params[40:44] = [*eye, morph.MIN_WEIGHT]
         params[44:48] = [*box_lo, SEED_GRID]
         params[48:52] = [*box_hi, self.cache.settings.ray_map]
-        params[52:56] = [1.0 if len(layer) == 1 else 0.0, float(np.argmax(cell.weights)), 0.0, 0.0]
-        params[56:] = self._cell.cameras[layer].ravel()
+        params[52:56] = [float(len(layer)), float(np.argmax(cell.weights)), 0.0, float(layer[-1])]
+        params[56:59], params[60:63] = self._cell.fine
+        params[59] = projection.TRIVIAL_SHARE * float(np.linalg.norm(box_hi - box_lo))
+        params[64:] = self._cell.cameras[layer].ravel()
         return params
 
     def update(self, eye, meshes) -> list[DrawItem]:
@@ -437,12 +468,13 @@ class GpuMorph:
                 sh.uniform_sampler("seeds", seeds)
                 sh.uniform_sampler("attr0", gmesh.attr0)
                 sh.uniform_sampler("attr1", gmesh.attr1)
+                sh.uniform_sampler("attr2", gmesh.attr2)
                 for name, image in outputs.items():
                     sh.image(name, image)
                 gpu.compute.dispatch(sh, -(-gmesh.count // LOCAL_SIZE), 1, 1)
                 for g, sl in geometry.group_slices():
                     draw = GpuDraw(gmesh, outputs, 3 * sl.start, 3 * (sl.stop - sl.start))
-                    items.append(DrawItem(gmesh.batch, layer[0], geometry.surfaces[g], "gpu", draw))
+                    items.append(DrawItem(gmesh.batch, layer, geometry.surfaces[g], "gpu", draw))
         return items
 
 

@@ -26,6 +26,15 @@ class Geometry:
     mesh: ReflectedMesh
     surfaces: list[Surface]
 
+    def vertex_owner(self) -> np.ndarray:
+        """Per vertex, the reflector it lies on (its triangles are that reflector's portal), -1
+        for ordinary geometry."""
+        owner = np.full(len(self.mesh.positions), -1, np.int64)
+        portal = np.array([s.portal for s in self.surfaces], np.int64)[self.mesh.labels]
+        on = portal >= 0
+        owner[self.mesh.triangles[on].ravel()] = np.repeat(portal[on], 3)
+        return owner
+
     def group_slices(self):
         labels = self.mesh.labels
         for g in range(len(self.surfaces)):
@@ -68,7 +77,7 @@ class StaticReflections:
     def __init__(self, cache, geometry: Geometry):
         self.cache = cache
         self.geometry = geometry
-        self.points = cache.static(geometry.mesh.positions)
+        self.points = cache.static(geometry.mesh.positions, geometry.vertex_owner())
         m = geometry.mesh
         attrs = {"pos": m.positions.astype(np.float32), "nor": m.attributes["normal"].astype(np.float32),
                  "uv": m.attributes["uv"].astype(np.float32)}
@@ -94,7 +103,7 @@ class StaticReflections:
         items = []
         for layer, texture, batches in self._layers:
             blend = BlendUniforms(texture, self._params)
-            items += [DrawItem(batch, layer[0], surface, "blend", blend) for batch, surface in batches]
+            items += [DrawItem(batch, layer, surface, "blend", blend) for batch, surface in batches]
         return items
 
     def _rebuild(self, cell):
@@ -150,5 +159,5 @@ class MovingReflections:
                 tris = m.triangles[sl][keep[sl]]
                 if len(tris):
                     batch = batch_for_shader(shaders.reflected_virtual(), "TRIS", attrs, indices=tris.astype(np.int32))
-                    items.append(DrawItem(batch, p.layer[0], self.geometry.surfaces[g]))
+                    items.append(DrawItem(batch, p.layer, self.geometry.surfaces[g]))
         return items

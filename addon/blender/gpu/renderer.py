@@ -2,11 +2,12 @@
 
 1. ids: the reflectors alone, each pixel records which one is in front (a stencil by hand:
    Blender's gpu module has none);
-2. reflection: every layer's reflected triangles at their virtual points, depth-tested among
-   themselves (virtual depth = path length, so nearer reflected surfaces win), kept only on
-   their own reflector's pixels;
+2. reflection, one level per bounce: the layers of that many bounces, their reflected
+   triangles at their virtual points, depth-tested among themselves (virtual depth = path
+   length, so nearer reflected surfaces win), kept only on their first reflector's pixels and,
+   past the first bounce, where the previous level shows their last reflector as a portal;
 3. composite: the reflectors drawn into the target with its depth test (so objects in front of
-   a mirror hide it), each pixel showing what pass 2 left there.
+   a mirror hide it), each pixel showing what pass 2 left there, through its portals.
 The caller draws the rest of the scene (Blender's viewport, or the offscreen render's pass 0).
 """
 
@@ -31,10 +32,11 @@ def as_matrix(m: np.ndarray) -> Matrix:
 
 @dataclass
 class Surface:
-    """A material's uniforms."""
+    """A material's uniforms; a reflector seen in a reflection is a portal (its index)."""
 
     colour: tuple = (0.8, 0.8, 0.8, 1.0)
     image: object | None = None  # GPUTexture
+    portal: int = -1
 
 
 @dataclass
@@ -42,7 +44,7 @@ class DrawItem:
     """A batch of reflected triangles of one layer and material."""
 
     batch: object
-    reflector: int  # the layer's first reflector: where the triangles may show
+    layer: tuple  # the reflector sequence; the first is where the triangles may show
     surface: Surface
     shader: str = "virtual"  # "virtual", "blend" (data: BlendUniforms) or "gpu" (data: gpu_morph.GpuDraw)
     data: object = None
@@ -70,28 +72,61 @@ class _Target:
             self.fb.read_color(0, 0, w, h, 4, 0, "FLOAT", data=gpu.types.Buffer("FLOAT", w * h * 4, out))
         return out.reshape(h, w, 4)
 
+    def read_depth(self) -> np.ndarray:
+        w, h = self.size
+        out = np.empty(w * h, np.float32)
+        with self.fb.bind():
+            self.fb.read_depth(0, 0, w, h, data=gpu.types.Buffer("FLOAT", w * h, out))
+        return out.reshape(h, w)
+
+
+MAX_LEVELS = 4
+
+
+class Levels:
+    """A colour and a portal texture per bounce, sharing a depth buffer that each level clears:
+    a bounce's surfaces are depth-tested among themselves only. Separate textures, not layers
+    of one: a level reads the previous level's portals while it draws (no feedback loop)."""
+
+    def __init__(self, size, count):
+        self.size, self.count = tuple(size), count
+        self.colours = [gpu.types.GPUTexture(self.size, format="RGBA32F") for _ in range(count)]
+        self.portals = [gpu.types.GPUTexture(self.size, format="RGBA32F") for _ in range(count)]
+        self.depth = gpu.types.GPUTexture(self.size, format="DEPTH_COMPONENT32F")
+        self.fbs = [gpu.types.GPUFrameBuffer(depth_slot=self.depth, color_slots=(c, p))
+                    for c, p in zip(self.colours, self.portals)]
+
 
 class ReflectionRenderer:
     def __init__(self):
         self._ids = None
-        self._reflection = None
+        self._levels = None
         self._white = None
 
-    def _targets(self, size):
+    def _targets(self, size, levels):
         if self._ids is None or self._ids.size != tuple(size):
-            self._ids, self._reflection = _Target(size), _Target(size)
-        return self._ids, self._reflection
+            self._ids = _Target(size)
+        if self._levels is None or self._levels.size != tuple(size) or self._levels.count != levels:
+            self._levels = Levels(size, levels)
+        return self._ids, self._levels
 
     @staticmethod
-    def reflector_batch(positions, triangles, kind="id"):
+    def reflector_batch(positions, triangles, kind="id", normals=None):
+        """A reflector's triangles for the id pass, the composite, or (with normals) the
+        environment-map baseline."""
+        if kind == "envmap":
+            from . import envmap
+
+            attrs = {"pos": np.asarray(positions, np.float32), "nor": np.asarray(normals, np.float32)}
+            return batch_for_shader(envmap.mirror_shader(), "TRIS", attrs)
         shader = shaders.reflector_id() if kind == "id" else shaders.mirror()
         return batch_for_shader(shader, "TRIS", {"pos": np.asarray(positions, np.float32)},
                                 indices=np.asarray(triangles, np.int32))
 
     def reflections(self, view_proj, size, reflectors: list, items: list[DrawItem], background=(0, 0, 0, 0),
-                    mode: int = shaders.SHADED) -> _Target:
-        """Passes 1 and 2. ``reflectors``: (index, id batch) pairs."""
-        ids, target = self._targets(size)
+                    mode: int = shaders.SHADED, levels: int = 1) -> Levels:
+        """Passes 1 and 2. ``reflectors``: (index, id batch) pairs; ``levels``: bounces."""
+        ids, target = self._targets(size, levels)
         vp = as_matrix(view_proj)
         with ids.fb.bind():
             ids.fb.clear(color=(0.0, 0.0, 0.0, 0.0), depth=1.0)
@@ -103,24 +138,31 @@ class ReflectionRenderer:
             for index, batch in reflectors:
                 sh.uniform_float("reflector", float(index))
                 batch.draw(sh)
-        with target.fb.bind():
-            target.fb.clear(color=tuple(background), depth=1.0)
-            gpu.state.depth_test_set("LESS")
-            gpu.state.depth_mask_set(True)
-            for item in items:
-                self._draw_item(item, vp, ids.colour, mode)
+        for level, fb in enumerate(target.fbs):
+            with fb.bind():
+                fb.clear(color=tuple(background), depth=1.0)
+                gpu.state.depth_test_set("LESS")
+                gpu.state.depth_mask_set(True)
+                previous = target.portals[level - 1] if level else ids.colour  # unread on level 0
+                for item in items:
+                    if len(item.layer) == level + 1:
+                        self._draw_item(item, vp, ids.colour, previous, level, mode)
         gpu.state.depth_test_set("NONE")
         gpu.state.depth_mask_set(False)
         return target
 
-    def _draw_item(self, item: DrawItem, vp, ids_texture, mode):
+    def _draw_item(self, item: DrawItem, vp, ids_texture, portals, level, mode):
         from . import gpu_morph
 
         sh = {"blend": shaders.reflected_blend, "gpu": gpu_morph.draw_shader}.get(item.shader, shaders.reflected_virtual)()
         sh.bind()
         sh.uniform_float("view_proj", vp)
-        sh.uniform_float("reflector", float(item.reflector))
+        # A portal on the last level leads nowhere: it stays a portal (black), as rays that
+        # would need one more bounce.
+        sh.uniform_float("layer_info", (float(item.layer[0]), float(item.layer[-1]), float(item.surface.portal),
+                                        1.0 if level else -1.0))
         sh.uniform_sampler("ids", ids_texture)
+        sh.uniform_sampler("portals", portals)
         set_surface(sh, item.surface, mode, self._white_texture())
         if item.shader == "blend":
             sh.uniform_sampler("corners", item.data.corners)
@@ -134,23 +176,35 @@ class ReflectionRenderer:
             return
         item.batch.draw(sh)
 
+    def visible_reflectors(self, scene_depth: np.ndarray) -> np.ndarray:
+        """Which reflector each pixel shows after the last id pass, -1 where none or where the
+        scene (``scene_depth``, the same frame's depth without reflectors) is in front."""
+        ids = self._ids.read()[..., 0].astype(np.int64) - 1
+        return np.where(self._ids.read_depth() <= scene_depth, ids, -1)
+
     def _white_texture(self):
         if self._white is None:
             self._white = gpu.types.GPUTexture((1, 1), format="RGBA32F",
                                                data=gpu.types.Buffer("FLOAT", 4, [1.0, 1.0, 1.0, 1.0]))
         return self._white
 
-    def composite(self, view_proj, mirrors: list, reflection: _Target, passthrough: bool = False):
+    def composite(self, view_proj, mirrors: list, levels: Levels, passthrough: bool = False):
         """Pass 3, into the bound framebuffer. ``mirrors``: (mirror batch, tint) pairs."""
         sh = shaders.mirror()
         sh.bind()
         sh.uniform_float("view_proj", as_matrix(view_proj))
-        sh.uniform_sampler("reflection", reflection.colour)
+        for level in range(MAX_LEVELS):
+            k = min(level, levels.count - 1)  # unused levels repeat the last (never read)
+            sh.uniform_sampler(f"colour{level}", levels.colours[k])
+            sh.uniform_sampler(f"portal{level}", levels.portals[k])
+        sh.uniform_int("levels", levels.count)
         gpu.state.depth_test_set("LESS_EQUAL")
+        gpu.state.depth_mask_set(True)  # the nearest mirror surface wins, not the last drawn
         for batch, tint in mirrors:
             sh.uniform_float("tint", (0.0, 0.0, 0.0, 0.0) if passthrough else (*tint[:3], 1.0))
             batch.draw(sh)
         gpu.state.depth_test_set("NONE")
+        gpu.state.depth_mask_set(False)
 
 
 def set_surface(sh, surface: Surface, mode: int, white):

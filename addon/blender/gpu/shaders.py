@@ -1,12 +1,15 @@
 """The add-on's shaders, declared through GPUShaderCreateInfo (the only way Blender 5 accepts,
 and what the Vulkan and Metal backends need too).
 
-Reflected triangles come in two kinds:
+Reflected triangles come in three kinds:
 - VIRTUAL: the vertex position is the virtual point, computed on the CPU;
 - BLEND: the vertex shader blends the eye's 8 cell-corner projections, fetched from a texture
-  by vertex index (static geometry: the texture changes only when the eye changes cell).
+  by vertex index (static geometry: the texture changes only when the eye changes cell);
+- GPU (gpu_morph.py): a compute pass has morphed every vertex; the draw fetches them.
 Every reflection fragment is kept only where its first reflector is the visible one (the id
-pass), and drops out where any vertex of its triangle is not seen in that layer.
+pass) and, past the first bounce, where the previous bounce shows its last reflector (a
+portal), and it drops out where any vertex of its triangle is not seen in that layer.
+Reflectors drawn in a reflection are portals: they write their id, not a colour.
 """
 
 from __future__ import annotations
@@ -92,25 +95,49 @@ void keep_on_reflector()
   if (v_drop > 0.5) {
     discard;
   }
-  float shown = texelFetch(ids, ivec2(gl_FragCoord.xy), 0).r - 1.0;
-  if (abs(shown - reflector) > 0.25) {
-    discard;
+  ivec2 at = ivec2(gl_FragCoord.xy);
+  if (abs(texelFetch(ids, at, 0).r - 1.0 - layer_info.x) > 0.25) {
+    discard;  /* another reflector (or none) is in front here */
+  }
+  if (layer_info.w >= 0.0 && abs(texelFetch(portals, at, 0).r - 1.0 - layer_info.y) > 0.25) {
+    discard;  /* the previous bounce does not show this layer's last reflector here */
+  }
+}
+
+void main()
+{
+  keep_on_reflector();
+  if (layer_info.z >= 0.0) {
+    out_colour = vec4(0.0);
+    out_portal = vec4(layer_info.z + 1.0, 0.0, 0.0, 1.0);
+  }
+  else {
+    out_colour = shade(v_normal, v_uv, v_world);
+    out_portal = vec4(0.0);
   }
 }
 """
 
+# Samplers of every reflected-triangle shader; kind-specific ones start at FIRST_EXTRA_SAMPLER.
+FIRST_EXTRA_SAMPLER = 3
+
 
 def reflected_info(kind: str):
+    """layer_info: x = the layer's first reflector, y = its last one (the portal the previous
+    bounce must show in ``portals``), z = this surface's reflector id if it is a portal (else
+    -1), w = 1 past the first bounce (-1 on it)."""
     info = gpu.types.GPUShaderCreateInfo()
     info.vertex_in(0, "VEC3", "pos")
     info.vertex_in(1, "VEC3", "nor")
     info.vertex_in(2, "VEC2", "uv")
     info.push_constant("MAT4", "view_proj")
-    info.push_constant("FLOAT", "reflector")
+    info.push_constant("VEC4", "layer_info")
     _common_colour(info)
+    info.fragment_out(1, "VEC4", "out_portal")
     info.sampler(1, "FLOAT_2D", "ids")
+    info.sampler(2, "FLOAT_2D", "portals")
     info.vertex_out(_interface(f"reflmorph_{kind}_iface", [("no_perspective", "v_drop")]))
-    info.fragment_source(_SHADING + _MASK + "void main() { keep_on_reflector(); out_colour = shade(v_normal, v_uv, v_world); }")
+    info.fragment_source(_SHADING + _MASK)
     return info
 
 
@@ -134,7 +161,7 @@ def reflected_blend() -> gpu.types.GPUShader:
     """Static reflected triangles: ``pos`` is the world position; the virtual point is blended
     from the 8 corner projections in ``corners`` exactly as morph.combine does on the CPU."""
     info = reflected_info("blend")
-    info.sampler(2, "FLOAT_2D", "corners")
+    info.sampler(FIRST_EXTRA_SAMPLER, "FLOAT_2D", "corners")
     # Per frame: corner_eye xyz = each corner's location, w = its weight; eye w = the least
     # weight share that shows a vertex. A uniform buffer: push constants stay under 128 bytes.
     info.typedef_source("struct BlendParams { vec4 corner_eye[8]; vec4 eye; };")
@@ -187,17 +214,35 @@ void main() {
 
 @lru_cache(maxsize=None)
 def mirror() -> gpu.types.GPUShader:
-    """Reflectors in the final image: each pixel shows what the reflection pass drew there."""
+    """Reflectors in the final image: each pixel shows what the reflection passes drew there,
+    following portals from bounce to bounce (black past the last: rays that bounce more)."""
     info = gpu.types.GPUShaderCreateInfo()
     info.vertex_in(0, "VEC3", "pos")
     info.push_constant("MAT4", "view_proj")
     info.push_constant("VEC4", "tint")  # the mirror's colour; w = 0 passes values through unchanged
-    info.sampler(0, "FLOAT_2D", "reflection")
+    info.push_constant("INT", "levels")
+    for level in range(4):
+        info.sampler(2 * level, "FLOAT_2D", f"colour{level}")
+        info.sampler(2 * level + 1, "FLOAT_2D", f"portal{level}")
     info.fragment_out(0, "VEC4", "out_colour")
-    info.vertex_source("void main() { gl_Position = view_proj * vec4(pos, 1.0); }")
+    info.vertex_source("""
+void main() {
+  gl_Position = view_proj * vec4(pos, 1.0);
+  gl_Position.z -= 1.0e-5 * gl_Position.w;  /* over the mirror's own depth in the viewport */
+}""")
     info.fragment_source("""
 void main() {
-  vec4 r = texelFetch(reflection, ivec2(gl_FragCoord.xy), 0);
+  ivec2 at = ivec2(gl_FragCoord.xy);
+  vec4 r = texelFetch(colour0, at, 0);
+  if (levels > 1 && texelFetch(portal0, at, 0).r > 0.5) {
+    r = texelFetch(colour1, at, 0);
+    if (levels > 2 && texelFetch(portal1, at, 0).r > 0.5) {
+      r = texelFetch(colour2, at, 0);
+      if (levels > 3 && texelFetch(portal2, at, 0).r > 0.5) {
+        r = texelFetch(colour3, at, 0);
+      }
+    }
+  }
   out_colour = tint.w > 0.0 ? vec4(r.rgb * tint.rgb, 1.0) : r;
 }""")
     return gpu.shader.create_from_info(info)

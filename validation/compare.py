@@ -1,0 +1,83 @@
+"""Comparing a rendered "which surface point does each pixel show" image with ray-traced truth.
+
+Per mirror pixel p that sees an object in the truth, our image shows some point Q(p). The error
+is how far, in pixels, the truth image shows that same point: the offset d of the truth pixel
+p + d (within a window) whose point is closest to Q(p), accepted when it is within one truth
+pixel's footprint of Q(p). A pixel where we show nothing, or a point the truth shows nowhere
+near, is a miss (error = inf). This is the image-space displacement a viewer sees, whatever
+the surface's distance or slant.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+WINDOW = 8  # pixels searched around each mirror pixel
+
+
+@dataclass
+class MirrorError:
+    mask: np.ndarray  # (H, W) bool: mirror pixels where the truth sees an object
+    pixels: np.ndarray  # (H, W) float: error in pixels (inf: a miss; NaN off the mask)
+
+    def share_within(self, tolerance_px: float) -> float:
+        return float((self.pixels[self.mask] <= tolerance_px).mean())
+
+    def median(self) -> float:
+        return float(np.median(self.pixels[self.mask]))
+
+    def misses(self) -> float:
+        return float(np.isinf(self.pixels[self.mask]).mean())
+
+
+def footprint(truth: np.ndarray) -> np.ndarray:
+    """World size of each truth pixel: the larger step to a right or upper neighbour on the
+    same surface (NaN neighbours ignored), at least a little above zero."""
+    dx = np.linalg.norm(np.diff(truth, axis=1), axis=2)
+    dy = np.linalg.norm(np.diff(truth, axis=0), axis=2)
+    fx = np.fmin(np.pad(dx, ((0, 0), (0, 1)), constant_values=np.nan), np.pad(dx, ((0, 0), (1, 0)), constant_values=np.nan))
+    fy = np.fmin(np.pad(dy, ((0, 1), (0, 0)), constant_values=np.nan), np.pad(dy, ((1, 0), (0, 0)), constant_values=np.nan))
+    return np.maximum(np.fmax(fx, fy), 1e-6)
+
+
+def mirror_error(truth_position: np.ndarray, mask: np.ndarray, ours_position: np.ndarray, ours_shown: np.ndarray,
+                 window: int = WINDOW) -> MirrorError:
+    """``truth_position`` (H, W, 3) NaN where nothing; ``mask`` the pixels to judge;
+    ``ours_position`` (H, W, 3) with ``ours_shown`` (H, W) where it holds a point."""
+    h, w = mask.shape
+    foot = footprint(truth_position)
+    pad = np.pad(truth_position, ((window, window), (window, window), (0, 0)), constant_values=np.nan)
+    fpad = np.pad(foot, window, constant_values=np.nan)
+    ys, xs = np.nonzero(mask & ours_shown)
+    Q = ours_position[ys, xs]
+    best = np.full(len(ys), np.inf)
+    best_dist = np.full(len(ys), np.inf)
+    best_foot = np.full(len(ys), np.nan)
+    for dy in range(-window, window + 1):
+        for dx in range(-window, window + 1):
+            T = pad[ys + window + dy, xs + window + dx]
+            dist = np.linalg.norm(Q - T, axis=1)
+            better = dist < best_dist
+            best_dist = np.where(better, dist, best_dist)
+            best = np.where(better, np.hypot(dx, dy), best)
+            best_foot = np.where(better, fpad[ys + window + dy, xs + window + dx], best_foot)
+    matched = best_dist <= np.nan_to_num(best_foot, nan=0.0)
+    out = np.full((h, w), np.nan)
+    out[mask] = np.inf
+    out[ys, xs] = np.where(matched, best, np.inf)
+    return MirrorError(mask, out)
+
+
+def heat_map(err: MirrorError, scale_px: float = 8.0) -> np.ndarray:
+    """(H, W, 3) uint8, row 0 at the top: grey off the mirror, blue (0 px) to red (>= scale_px)
+    on it, magenta where a pixel is missed."""
+    h, w = err.mask.shape
+    img = np.full((h, w, 3), 48, np.uint8)
+    e = err.pixels[err.mask]
+    t = np.clip(np.nan_to_num(e, posinf=scale_px) / scale_px, 0, 1)[:, None]
+    colour = (1 - t) * np.array([30, 60, 200]) + t * np.array([230, 40, 30])
+    colour[np.isinf(e)] = [230, 0, 230]
+    img[err.mask] = colour.astype(np.uint8)
+    return img[::-1]
