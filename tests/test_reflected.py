@@ -2,12 +2,17 @@
 
 import numpy as np
 
-from addon.core.reflected import ReflectedMesh, straddling, subdivide
+from addon.core.reflected import BOUNDARY_PIXELS, EDGE_PIXELS, ReflectedMesh, straddling, subdivide
 
 
-def _one(limit):
-    """A limit function of one probe and one layer, shaped (n, 1, 1)."""
-    return lambda p: np.asarray(limit(p), float)[:, None, None]
+def _one(spacing):
+    """Views of one probe and layer: a plane map at ``spacing(p)`` world units per ray, NaN
+    (unseen) where the spacing is infinite."""
+    def views(p, attributes):
+        s = np.asarray(spacing(p), float)
+        s = np.where(np.isfinite(s), s, np.nan)
+        return (p[:, :2] / s[:, None])[:, None, :], s[:, None]
+    return views
 
 
 def _edges(T):
@@ -20,13 +25,15 @@ def test_subdivision_is_watertight_and_meets_the_limit():
     P = np.array([[0, 0, 0], [10, 0, 0], [10, 10, 0], [0, 10, 0.0]])
     T = np.array([[0, 1, 2], [0, 2, 3]])
     colour = np.array([[1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 1.0]])
-    # The limit shrinks towards the origin: 0.5 there, 4 at the far corner.
-    out = subdivide(ReflectedMesh(P, T, {"colour": colour}), _one(lambda p: 0.5 + 3.5 * np.linalg.norm(p, axis=1) / 14.15))
+    # The rays' spacing shrinks towards the origin: 1/16 there, 1/2 at the far corner, so an
+    # edge of EDGE_PIXELS rays is 0.5 long there and 4 at the far corner.
+    spacing = lambda p: (0.5 + 3.5 * np.linalg.norm(p, axis=1) / 14.15) / EDGE_PIXELS  # noqa: E731
+    out = subdivide(ReflectedMesh(P, T, {"colour": colour}), _one(spacing), max_edge=4.0)
     assert len(out.triangles) > 50
     e = _edges(out.triangles)
-    length = np.linalg.norm(out.positions[e[:, 0]] - out.positions[e[:, 1]], axis=1)
-    ends = np.minimum(*(0.5 + 3.5 * np.linalg.norm(out.positions[e[:, k]], axis=1) / 14.15 for k in (0, 1)))
-    assert np.all(length <= ends + 1e-9)
+    span = np.abs(out.positions[e[:, 0], :2] / spacing(out.positions[e[:, 0]])[:, None]
+                  - out.positions[e[:, 1], :2] / spacing(out.positions[e[:, 1]])[:, None]).max(axis=1)
+    assert np.all(span <= EDGE_PIXELS * np.sqrt(2) + 1e-9)
     # Watertight: every interior edge is shared by exactly two triangles, the border by one.
     _, counts = np.unique(e[:, 0] * len(out.positions) + e[:, 1], return_counts=True)
     assert set(counts.tolist()) <= {1, 2}
@@ -41,14 +48,14 @@ def test_subdivision_is_watertight_and_meets_the_limit():
 
 def test_nothing_seen_nothing_split():
     P = np.array([[0, 0, 0], [10, 0, 0], [0, 10, 0.0]])
-    out = subdivide(ReflectedMesh(P, np.array([[0, 1, 2]])), _one(lambda p: np.full(len(p), np.inf)))
+    out = subdivide(ReflectedMesh(P, np.array([[0, 1, 2]])), _one(lambda p: np.full(len(p), np.inf)), max_edge=np.inf)
     assert len(out.triangles) == 1
 
 
 def test_a_seen_patch_inside_an_unseen_triangle_is_found():
     """Only a disc in the middle of a big triangle is seen: refinement still reaches it."""
     P = np.array([[-10, -10, 0], [10, -10, 0], [0, 12, 0.0]])
-    seen = lambda p: np.where(np.linalg.norm(p, axis=1) < 1.5, 0.4, np.inf)  # noqa: E731
+    seen = lambda p: np.where(np.linalg.norm(p, axis=1) < 1.5, 0.05, np.inf)  # noqa: E731
     out = subdivide(ReflectedMesh(P, np.array([[0, 1, 2]])), _one(seen), max_edge=2.0)
     inside = np.linalg.norm(out.positions, axis=1) < 1.5
     assert inside.sum() > 20
@@ -65,8 +72,21 @@ def test_straddling_triangles():
 def test_labels_follow_their_triangles():
     P = np.array([[0, 0, 0], [10, 0, 0], [10, 10, 0], [0, 10, 0.0]])
     out = subdivide(ReflectedMesh(P, np.array([[0, 1, 2], [0, 2, 3]]), labels=np.array([7, 3])),
-                    _one(lambda p: np.full(len(p), 3.0)))
+                    _one(lambda p: np.full(len(p), 3.0 / EDGE_PIXELS)), max_edge=3.0)
     assert np.all(np.diff(out.labels) >= 0)  # contiguous per label
     c = out.positions[out.triangles].mean(axis=1)
     below = c[:, 0] > c[:, 1]  # triangle 0 (label 7) is the half below the diagonal
     assert np.all(out.labels[below] == 7) and np.all(out.labels[~below] == 3)
+
+
+def test_edges_across_the_edge_of_a_reflection_are_refined():
+    """Only x < 0.3 is seen: edges crossing it get BOUNDARY_PIXELS of the seen end's spacing."""
+    P = np.array([[-4, -4, 0], [4, -4, 0], [4, 4, 0], [-4, 4, 0.0]])
+    out = subdivide(ReflectedMesh(P, np.array([[0, 1, 2], [0, 2, 3]])), _one(lambda p: np.where(p[:, 0] < 0.3, 0.1, np.inf)),
+                    max_edge=2.0)
+    e = _edges(out.triangles)
+    a, b = out.positions[e[:, 0]], out.positions[e[:, 1]]
+    across = (a[:, 0] < 0.3) != (b[:, 0] < 0.3)
+    length = np.linalg.norm(a - b, axis=1)
+    assert across.sum() > 20 and length[across].max() <= BOUNDARY_PIXELS * 0.1 + 1e-9
+    assert length[(a[:, 0] > 0.5) & (b[:, 0] > 0.5)].max() > 1.0  # unseen: only max_edge

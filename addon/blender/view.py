@@ -6,7 +6,7 @@ from __future__ import annotations
 import gpu
 import numpy as np
 
-from ..core.reflected import ReflectedMesh, edge_limits, subdivide
+from ..core.reflected import ReflectedMesh, map_views, subdivide
 from . import scene as scn
 from .gpu.context import ensure_gpu
 from .gpu.morphed import Geometry, MovingReflections, StaticReflections
@@ -28,6 +28,10 @@ def world_colour(scene) -> tuple:
     return (*tuple(w.color)[:3], 1.0) if w is not None else (0.05, 0.05, 0.05, 1.0)
 
 
+# Refinement stops at this share of the scene box diagonal: footprints vanish at caustics.
+MIN_EDGE_SHARE = 5e-4
+
+
 def refined(cache, mesh: ReflectedMesh) -> ReflectedMesh:
     """Split triangles until every edge spans a few rays where a mirror shows it, judged from
     the sampling grid's middle and its corners (what any eye in the volume may see)."""
@@ -39,11 +43,12 @@ def refined(cache, mesh: ReflectedMesh) -> ReflectedMesh:
 
     layers = cache.layers
 
-    def limits(points):
-        return np.stack([edge_limits(cache.project(points, i), layers) for i in probes], axis=1)
+    def views(points, attributes):
+        owner = np.rint(attributes["owner"][:, 0]).astype(np.int64)  # a mirror's own points are no reflection of it
+        return map_views(cache.project_at(points, probes, owner), layers)
 
     diagonal = float(np.linalg.norm(cache.box[1] - cache.box[0]))
-    return subdivide(mesh, limits, max_edge=diagonal / 48)
+    return subdivide(mesh, views, max_edge=diagonal / 48, min_edge=diagonal * MIN_EDGE_SHARE)
 
 
 def _merged(a: ReflectedMesh, b: ReflectedMesh, label_offset: int) -> ReflectedMesh:
@@ -92,6 +97,7 @@ class ReflectionView:
         index = {ob.name: k for k, ob in enumerate(reflectors)}
         mesh = _merged(mesh, portal_mesh, len(surfaces))
         surfaces += [Surface(portal=index[g.object_name]) for g in portal_groups]
+        mesh.attributes["owner"] = Geometry(mesh, surfaces).vertex_owner()[:, None].astype(np.float64)
         self.static_geometry = Geometry(refined(cache, mesh), surfaces)
         self.levels = cache.settings.bounces
         self.moving_geometry = {ob.name: self._moving(ob, depsgraph) for ob in diffuse if ob.reflmorph.dynamic}
@@ -123,11 +129,12 @@ class ReflectionView:
     def _moving(self, ob, depsgraph) -> Geometry:
         """Refined in world space where the object is now, kept in object space to follow it."""
         mesh, groups = scn.diffuse_geometry([ob], depsgraph)
+        mesh.attributes["owner"] = np.full((len(mesh.positions), 1), -1.0)
         fine = refined(self.cache, mesh)
         M = np.array(ob.matrix_world)
         inv = np.linalg.inv(M)
         local = ReflectedMesh(fine.positions @ inv[:3, :3].T + inv[:3, 3], fine.triangles,
-                              {"normal": fine.attributes["normal"] @ M[:3, :3], "uv": fine.attributes["uv"]}, fine.labels)
+                              {**fine.attributes, "normal": fine.attributes["normal"] @ M[:3, :3]}, fine.labels)
         return Geometry(local, [surface_of(g.material) for g in groups])
 
     def refresh_moving(self, context, names, depsgraph=None):

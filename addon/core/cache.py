@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import threading
 from collections import OrderedDict
+from dataclasses import fields
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -106,21 +107,31 @@ class Cache:
         """Every layer's projection of points at one sampling location."""
         return self.location(location_index).project(np.asarray(points, np.float64))
 
+    def project_at(self, points, indices, owner=None) -> list[list[Projection]]:
+        """Projections at several locations (per location, per layer), each location starting
+        from the answers at the ones before it: near ones are a Newton step or two apart."""
+        projectors = [self.location(i) for i in indices]
+        points = np.asarray(points, np.float64)
+
+        def chunk(sel):
+            known: dict[tuple, np.ndarray] = {}
+            out = []
+            for projector in projectors:
+                guesses = morph.guesses_from(known, projector) if known else None
+                projections = projector.project(points[sel], guesses, None if owner is None else np.asarray(owner)[sel])
+                morph.remember(known, projections)
+                out.append(projections)
+            return out
+
+        return _in_parallel(chunk, np.arange(len(points)))
+
     def morph(self, points, eye, min_weight: float = morph.MIN_WEIGHT) -> list[Projection]:
         """The reflections of (moving) points seen from ``eye``: projected at the eye's cell's
-        corners and blended. Each corner starts from the previous one's answers."""
-        corners = [(self.location(i), w) for i, w in _corners(self.locate(eye))]
-
-        def chunk(points):
-            known: dict[tuple, np.ndarray] = {}
-            per_corner = []
-            for projector, weight in corners:
-                projections = projector.project(points, morph.guesses_from(known, projector) if known else None)
-                morph.remember(known, projections)
-                per_corner.append((weight, projector.rays.eye, projections))
-            return morph.combine(per_corner, eye, min_weight)
-
-        return _in_parallel(chunk, np.asarray(points, np.float64))
+        corners (heaviest first) and blended."""
+        corners = _corners(self.locate(eye))
+        per_location = self.project_at(points, [i for i, _ in corners])
+        per_corner = [(w, self.location(i).rays.eye, p) for (i, w), p in zip(corners, per_location)]
+        return morph.combine(per_corner, eye, min_weight)
 
     def static(self, points, owner=None) -> "StaticPoints":
         """Points that do not move; ``owner``: the reflector each lies on, -1 for none (see
@@ -181,22 +192,25 @@ _PARALLEL_MIN = 20_000
 _POOL: ThreadPoolExecutor | None = None
 
 
-def _in_parallel(fn, items: np.ndarray) -> list[Projection]:
-    """``fn(items)`` computed on slices of ``items`` in threads, per-layer results joined."""
+def _in_parallel(fn, items: np.ndarray):
+    """``fn(items)`` computed on slices of ``items`` in threads; its (nested) lists of
+    Projections joined back."""
     global _POOL
     workers = min(os.cpu_count() or 1, 8)
     if len(items) < _PARALLEL_MIN or workers == 1:
         return fn(items)
     if _POOL is None:
         _POOL = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="reflmorph")
-    parts = list(_POOL.map(fn, np.array_split(items, workers)))
-    return [_join([p[k] for p in parts]) for k in range(len(parts[0]))]
+    return _join(list(_POOL.map(fn, np.array_split(items, workers))))
 
 
-def _join(parts: list[Projection]) -> Projection:
+def _join(parts: list):
+    """Concatenate the per-slice results of one computation, element by element."""
     first = parts[0]
-    cat = {f: (None if getattr(first, f) is None else np.concatenate([getattr(p, f) for p in parts]))
-           for f in ("valid", "reflection_point", "depth", "virtual_point", "pixel", "eye_jacobian", "path_gradient", "footprint", "along")}
+    if isinstance(first, list):
+        return [_join([p[k] for p in parts]) for k in range(len(first))]
+    cat = {f.name: (None if getattr(first, f.name) is None else np.concatenate([getattr(p, f.name) for p in parts]))
+           for f in fields(Projection) if f.name != "layer"}
     return Projection(first.layer, **cat)
 
 

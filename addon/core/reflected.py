@@ -13,13 +13,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-# After subdivision an edge spans at most this many ray-map pixels (BOUNDARY_PIXELS where it
-# crosses the edge of what a mirror shows); a triangle whose vertices lie further apart than
-# STRADDLE_PIXELS in the map is torn across a discontinuity.
-EDGE_PIXELS = 6.0
+# After subdivision an edge spans at most this many ray-map pixels (BOUNDARY_PIXELS of the ray
+# spacing where it crosses the edge of what a mirror shows); a triangle whose vertices lie
+# further apart than STRADDLE_PIXELS in the map is torn across a discontinuity.
+EDGE_PIXELS = 8.0
 BOUNDARY_PIXELS = 1.5
 STRADDLE_PIXELS = 4 * EDGE_PIXELS
-_MAX_ROUNDS = 24
+_MAX_ROUNDS = 12
 
 
 @dataclass
@@ -36,55 +36,57 @@ class ReflectedMesh:
             self.labels = np.zeros(len(self.triangles), np.int64)
 
 
-def subdivide(mesh: ReflectedMesh, limits, max_edge: float | None = None) -> ReflectedMesh:
-    """Split edges until each is shorter than the limit at its ends.
+def subdivide(mesh: ReflectedMesh, views, max_edge: float, min_edge: float = 0.0) -> ReflectedMesh:
+    """Split edges until each spans at most EDGE_PIXELS rays wherever a mirror shows it.
 
-    ``limits(points)`` gives, per point, the longest edge allowed there as seen from a few
-    probe eyes in each layer, (n, probes, layers), inf where the layer does not show the point
-    from that probe; it is asked again for every new vertex, so refinement follows what the
-    mirrors actually see. An edge with one end seen in a layer and the other not straddles the
-    edge of that reflection: it is refined further, to BOUNDARY_PIXELS, so that the band of
-    triangles dropped there stays thin. Edges longer than ``max_edge`` (default: the longest
-    limit) are split too, so that a big triangle whose corners are all unseen (a floor around
-    a mirror standing on it) still gets vertices where it is seen.
+    ``views(points, attributes)`` says where a few probe eyes see each point in each layer:
+    ray-map pixel coordinates (n, K, 2) and the rays' spacing there (n, K), NaN where that
+    view does not show the point; it is asked again for every new vertex, so refinement follows
+    what the mirrors actually see, and measures an edge in the map itself (a reflection
+    squeezed one way is not refined the other). An edge with one end seen in a view and the
+    other not straddles the edge of that reflection: it is refined to BOUNDARY_PIXELS of the
+    seen end's spacing, so that the band of triangles dropped there stays thin. An edge no view
+    shows is split down to ``max_edge``, so that a big triangle whose corners are all unseen
+    (a floor around a mirror standing on it) still gets vertices where it is seen; no edge
+    shorter than ``min_edge`` is split (at a caustic the rays' spacing goes to zero).
     """
     P = np.asarray(mesh.positions, np.float64)
     T = np.asarray(mesh.triangles, np.int64)
     labels = np.asarray(mesh.labels, np.int64)
     attrs = {k: np.asarray(v, np.float64) for k, v in mesh.attributes.items()}
-    lim = _vertex_limits(limits(P))
-    finite = lim[np.isfinite(lim)]
-    cap = max_edge if max_edge is not None else (float(finite.max()) if len(finite) else np.inf)
+    pixel, spacing = (np.asarray(x, np.float32) for x in views(P, attrs))
     for _ in range(_MAX_ROUNDS):
         e = T[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 3, 2)
         key = np.minimum(e[..., 0], e[..., 1]) * len(P) + np.maximum(e[..., 0], e[..., 1])
         uniq, inv = np.unique(key.ravel(), return_inverse=True)
         a, b = uniq // len(P), uniq % len(P)
-        la, lb = lim[a], lim[b]  # (edges, layers)
-        seen_a, seen_b = np.isfinite(la), np.isfinite(lb)
-        boundary = seen_a != seen_b
-        per_layer = np.fmin(la, lb) * np.where(boundary, BOUNDARY_PIXELS / EDGE_PIXELS, 1.0)
-        allowed = per_layer.min(axis=1)
-        allowed = np.where(np.isfinite(allowed), allowed, cap)
-        long = np.linalg.norm(P[a] - P[b], axis=1) > allowed
+        length = np.linalg.norm(P[a] - P[b], axis=1)
+        seen_a, seen_b = np.isfinite(spacing[a]), np.isfinite(spacing[b])
+        with np.errstate(invalid="ignore"):
+            span = np.linalg.norm(pixel[a] - pixel[b], axis=2)  # (edges, K), NaN unless both seen
+            # Far apart in the map but short for the rays at its ends: a fold, which splitting
+            # does not mend (straddling() drops such triangles).
+            fold = length[:, None] < 0.5 * EDGE_PIXELS * np.fmin(spacing[a], spacing[b])
+            across = (seen_a != seen_b) & (length[:, None] > BOUNDARY_PIXELS * np.where(seen_a, spacing[a], spacing[b]))
+        long = ((np.nan_to_num(span) > EDGE_PIXELS) & ~fold).any(axis=1) | across.any(axis=1)
+        long |= ~(seen_a | seen_b).any(axis=1) & (length > max_edge)
+        long &= length > min_edge
         if not long.any():
             break
         mid = np.full(len(uniq), -1, np.int64)
         mid[long] = len(P) + np.arange(int(long.sum()))
         ea, eb = a[long], b[long]
         new = (P[ea] + P[eb]) / 2
+        new_attrs = {k: (v[ea] + v[eb]) / 2 for k, v in attrs.items()}
+        new_pixel, new_spacing = views(new, new_attrs)
         P = np.concatenate([P, new])
-        attrs = {k: np.concatenate([v, (v[ea] + v[eb]) / 2]) for k, v in attrs.items()}
-        lim = np.concatenate([lim, _vertex_limits(limits(new))])
+        attrs = {k: np.concatenate([v, new_attrs[k]]) for k, v in attrs.items()}
+        pixel = np.concatenate([pixel, np.asarray(new_pixel, np.float32)])
+        spacing = np.concatenate([spacing, np.asarray(new_spacing, np.float32)])
         T, parent = _split(T, mid[inv].reshape(-1, 3))
         labels = labels[parent]
     order = np.argsort(labels, kind="stable")  # each label's triangles contiguous again
     return ReflectedMesh(P, T[order], attrs, labels[order])
-
-
-def _vertex_limits(per_probe: np.ndarray) -> np.ndarray:
-    """(n, probes, layers) limits -> (n, layers): the tightest over the probes that see the point."""
-    return np.asarray(per_probe, np.float64).min(axis=1)
 
 
 def _split(T, m):
@@ -121,14 +123,19 @@ def _split(T, m):
     return np.concatenate(out), np.concatenate(parent)
 
 
-def edge_limits(projections, layers, pixels: float = EDGE_PIXELS) -> np.ndarray:
-    """(n, len(layers)): per point and layer, the longest edge that spans ``pixels`` rays (inf
-    where the layer does not show the point, or the location has no such layer)."""
-    n = len(projections[0].valid) if projections else 0
-    out = np.full((n, len(layers)), np.inf)
-    for p in projections:
-        out[:, layers.index(p.layer)] = np.where(p.valid & np.isfinite(p.footprint), pixels * p.footprint, np.inf)
-    return out
+def map_views(per_location, layers) -> tuple[np.ndarray, np.ndarray]:
+    """Projections at some locations (one list per location) as subdivide's views: pixel
+    coordinates (n, K, 2) and ray spacing (n, K), K = locations x layers, NaN where unseen (or
+    where the location has no such layer)."""
+    n = len(per_location[0][0].valid)
+    pixel = np.full((n, len(per_location), len(layers), 2), np.nan, np.float32)
+    spacing = np.full((n, len(per_location), len(layers)), np.nan, np.float32)
+    for k, projections in enumerate(per_location):
+        for p in projections:
+            l = layers.index(p.layer)
+            pixel[p.valid, k, l] = p.pixel[p.valid]
+            spacing[p.valid, k, l] = p.footprint[p.valid]
+    return pixel.reshape(n, -1, 2), spacing.reshape(n, -1)
 
 
 def straddling(triangles: np.ndarray, pixel: np.ndarray | None, max_pixels: float = STRADDLE_PIXELS) -> np.ndarray:
