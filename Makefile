@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: setup test test-slow bench demo build clean
+.PHONY: setup test test-slow bench demo build docs clean
 
 setup: $(STAMP)
 
@@ -27,6 +27,9 @@ demo: setup
 
 build: setup
 	$(PY) tools/build_extension.py
+
+docs: setup
+	$(PY) tools/make_doc_images.py
 
 clean:
 	rm -rf out dist

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from blender_support import add_camera, add_sphere, add_volume, bpy_ready
+from validation.layout import draw_panel
 
 
 @pytest.fixture
@@ -43,39 +44,8 @@ def test_register_unregister_twice(bpy):
     assert ob.reflmorph.reflector is False and ob.reflmorph.dynamic is False
 
 
-class _Layout:
-    """Stands in for UILayout headless: records what a panel draws, checks every property exists."""
-
-    def __init__(self, log):
-        self.log = log
-        self.enabled = True
-
-    def prop(self, data, name, **kw):
-        assert name in data.bl_rna.properties, f"no property {name} on {data}"
-        self.log.append(("prop", name))
-
-    def operator(self, idname, **kw):
-        import bpy
-
-        assert hasattr(bpy.types, "REFLMORPH_OT_" + idname.split(".")[1]), idname
-        self.log.append(("operator", idname))
-
-    def label(self, text="", **kw):
-        self.log.append(("label", text))
-
-    def progress(self, **kw):
-        self.log.append(("progress", kw.get("text", "")))
-
-    def row(self, **kw):
-        return self
-
-    column = box = row
-
-
 def _draw(panel_cls, bpy):
-    log = []
-    panel_cls.draw(type("Panel", (), {"layout": _Layout(log)})(), bpy.context)
-    return log
+    return [(kind, name if kind != "label" else text) for kind, name, text, _ in draw_panel(panel_cls, bpy.context)]
 
 
 def test_panels_draw(bpy, tmp_path):
@@ -83,7 +53,7 @@ def test_panels_draw(bpy, tmp_path):
 
     log = _draw(panel.REFLMORPH_PT_sidebar, bpy)
     assert ("operator", "reflmorph.add_volume") in log and ("operator", "reflmorph.build_cache") in log
-    assert any(k == "label" and "0 reflectors" in t for k, t in log)
+    assert ("label", "0 reflectors tagged") in log
     mirror, _ = _mirror_scene(bpy, tmp_path)
     bpy.context.view_layer.objects.active = mirror
     log = _draw(panel.REFLMORPH_PT_sidebar, bpy)
@@ -180,3 +150,18 @@ def test_corrupt_cache_is_reported_then_rebuilt(bpy, tmp_path):
         bpy.ops.reflmorph.live()
     assert bpy.ops.reflmorph.build_cache() == {"FINISHED"}  # resume rebuilds just that file
     load_cache(tmp_path / "scene.reflmorph").project(np.array([[2.0, 0.5, 0.5]]), 3)
+
+
+def test_error_map_against_cycles(bpy, tmp_path):
+    bpy.ops.mesh.primitive_plane_add(size=10.0, location=(0, 0, -1.0))  # something for the mirror to show
+    _mirror_scene(bpy, tmp_path)
+    bpy.context.scene.render.resolution_x, bpy.context.scene.render.resolution_y = 160, 120
+    bpy.ops.reflmorph.build_cache()
+    assert bpy.ops.reflmorph.error_map(scale=1.0) == {"FINISHED"}
+    image = bpy.data.images["Reflection Error"]
+    assert tuple(image.size) == (160, 120)
+    px = np.empty(160 * 120 * 4, np.float32)
+    image.pixels.foreach_get(px)
+    px = px.reshape(120, 160, 4)
+    blue = (px[..., 2] > 0.6) & (px[..., 0] < 0.3)  # mirror pixels within a pixel of Cycles
+    assert blue.sum() > 500

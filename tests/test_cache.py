@@ -138,3 +138,16 @@ def test_shards_merge_to_the_same_cache(tmp_path):
     assert json.loads((tmp_path / "farm" / "manifest.json").read_text()) == a  # deterministic
     with zipfile.ZipFile(tmp_path / "farm" / location_name(0)) as z:
         assert z.testzip() is None
+
+
+def test_prefetch_loads_the_neighbouring_cells(tmp_path):
+    cache = _build(tmp_path / "c")
+    fresh = load_cache(tmp_path / "c")
+    cell = fresh.locate([2.6, -0.4, 0.1])
+    around = fresh.neighbours(cell)
+    assert around and not set(around) & set(cell.corners.tolist())
+    assert len(around) + len(set(cell.corners.tolist())) == GRID.count  # a 2x3x2 grid: all of it
+    seen = []
+    fresh.prefetch(around, seen.append).result(timeout=60)
+    assert sorted(p.rays.eye.tolist() for p in seen) == sorted(GRID.locations()[around].tolist())
+    assert all(fresh.location(i) is p for i, p in zip(around, seen))  # kept, not read again

@@ -63,7 +63,7 @@ def _state(bpy):
 @pytest.fixture(scope="module")
 def sphere_truth():
     from addon.blender.render import camera_matrices
-    from validation.cycles import render_positions
+    from addon.blender.groundtruth import render_positions
 
     bpy, cam = _scene()
     before = _state(bpy)
@@ -148,7 +148,7 @@ def test_the_scene_is_left_unchanged(sphere_truth):
 
 
 def test_render_cycles_rows_bottom_up_and_restores():
-    from validation.cycles import render_cycles
+    from addon.blender.groundtruth import render_cycles
 
     bpy, _ = _scene()
     before = _state(bpy)
@@ -192,7 +192,7 @@ def _trace_two_mirrors(mirrors, o, d, bounces=8):
 def test_two_planar_mirrors_multi_bounce():
     from addon.blender import scene as scn
     from addon.blender.render import camera_matrices
-    from validation.cycles import render_positions
+    from addon.blender.groundtruth import render_positions
 
     bpy = bpy_ready()
     bpy.ops.wm.open_mainfile(filepath=str(Path(__file__).resolve().parents[1] / "sample_scenes" / "two_mirrors.blend"))

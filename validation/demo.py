@@ -1,7 +1,11 @@
-"""`make demo`: build a cache for a sphere mirror and compare its reflections with the exact ones.
+"""`make demo`: the paper's Figure 1 on a shipped scene, against Cycles.
 
-Prints, for eyes between sampling locations, where reflection morphing and an environment map
-put reflected points, in pixels of a 1080p camera, against the analytic reflection.
+Builds the cache of sample_scenes/sphere_mirror.blend (a copy in out/), then for one camera
+between sampling locations renders the mirror three ways (an environment map, Cycles ray
+tracing, reflection morphing), measures each one's reflection error against Cycles pixel by
+pixel, and writes out/figure1.png (the three images over their error heat maps), a flythrough
+of the camera path (out/flythrough/*.png, and out/flythrough.mp4 where ffmpeg is built in)
+and prints a table of frame times and errors.
 """
 
 from __future__ import annotations
@@ -12,42 +16,102 @@ from pathlib import Path
 
 import numpy as np
 
-from addon.core import BuildSettings, build_cache
-from validation.exact import PixelCamera, environment_map_reflection, sphere_reflection
-from validation.scenes import SphereScene
+ROOT = Path(__file__).resolve().parents[1]
+SCENE = ROOT / "sample_scenes" / "sphere_mirror.blend"
+SIZE = (640, 360)
+FRAME = 24  # mid-path: between sampling locations
+FLY_STEP = 3
 
 
-def main(out: Path = Path("out")) -> int:
+def _timed(fn):
+    t = time.perf_counter()
+    out = fn()
+    return out, time.perf_counter() - t
+
+
+def _positions_image(truth) -> np.ndarray:
+    """What each pixel sees, as a colour: position modulo 1 (the truth made visible)."""
+    p = np.nan_to_num(truth.position, nan=0.0)
+    img = np.where(np.isnan(truth.position[..., :1]), 0.1, 0.25 + 0.75 * np.mod(p, 1.0))
+    return (np.clip(img[::-1], 0, 1) * 255).astype(np.uint8)
+
+
+def main(out: Path = ROOT / "out") -> int:
     start = time.perf_counter()
-    scene = SphereScene()
-    path = out / "demo_sphere.reflmorph"
-    print(f"Building the cache of a unit sphere mirror (27 sampling locations, 256^2 ray maps) in {path} ...")
+    from addon.blender import scene as scn
+    from addon.blender.gpu import shaders
+    from addon.blender.render import render_camera
+    from addon.blender.view import ReflectionView
+    from addon.cli import progress_line
+    from addon.core import build_cache
+    from addon.core.png import write_png
+    from addon.core.compare import heat_map, mirror_error
+    from addon.blender.groundtruth import render_cycles, render_positions
+    from validation.figure import compose, to_srgb8, write_video
+    from validation.session import open_copy
 
-    def progress(done, total, eta):
-        print(f"\r  {done}/{total} locations" + ("" if np.isnan(eta) else f", {eta:4.1f} s left"), end="", flush=True)
+    print(f"Reflection Morphing demo: {SCENE.relative_to(ROOT)} -> {out.relative_to(ROOT) if out.is_relative_to(ROOT) else out}")
+    context = open_copy(SCENE, out)
+    scene = context.scene
+    inputs = scn.build_inputs(context)
+    print(f"1/5 building the cache: {inputs.grid.count} sampling locations, ray maps {inputs.settings.ray_map}^2")
+    (_, seconds) = _timed(lambda: build_cache(inputs.reflectors, [], inputs.grid, inputs.settings, scn.cache_path(),
+                                              progress=progress_line, box=inputs.box))
+    cache = scn.open_current_cache(context)
+    print(f"\n    {seconds:.1f} s, {cache.stats['bytes_per_location'] * cache.grid.count / 1e6:.0f} MB")
 
-    cache = build_cache([scene.mirror()], [], scene.grid(), BuildSettings(), path, box=scene.box, progress=progress)
-    s = cache.stats
-    timing = "kept from an earlier run" if s["seconds_per_location"] is None else f"{s['seconds_per_location']:.2f} s"
-    print(f"\n  {timing}, {s['bytes_per_location'] / 1e6:.2f} MB per location, "
-          f"{s['rays_per_leaf_avg']:.1f} rays per leaf on average (max {s['rays_per_leaf_max']})")
-    points = scene.points(50_000)
-    print(f"\nReflection error of {len(points)} points 1.5-4 radii from the mirror, pixels at 1920x1080:")
-    print(f"  {'eye':>22}  {'morphing median':>15} {'p95':>6}  {'env. map median':>15} {'p95':>6}  {'morph pts/s':>11}")
-    for eye in ([4.75, -0.25, 0.25], [5.25, 0.25, 0.75], [4.6, -0.1, 0.9]):
-        cache.morph(points, eye)  # load the cell's locations first
-        t = time.perf_counter()
-        (proj,) = cache.morph(points, eye)
-        rate = len(points) / (time.perf_counter() - t)
-        exact, seen = sphere_reflection(scene.centre, scene.radius, eye, points)
-        env, env_seen = environment_map_reflection(scene.centre, scene.radius, eye, points)
-        cam = PixelCamera(eye, scene.centre)
-        ok = proj.valid & seen & env_seen
-        m = cam.error(proj.reflection_point[ok], exact[ok])
-        e = cam.error(env[ok], exact[ok])
-        print(f"  {str(eye):>22}  {np.median(m):15.3f} {np.percentile(m, 95):6.2f}  {np.median(e):15.1f} "
-              f"{np.percentile(e, 95):6.1f}  {rate:11,.0f}")
-    print(f"\nDone in {time.perf_counter() - start:.1f} s.")
+    print("2/5 preparing the live path (refining reflected geometry, GPU morph)")
+    view, seconds = _timed(lambda: ReflectionView(context, cache))
+    print(f"    {seconds:.1f} s, {len(view.static_geometry.mesh.triangles):,} reflected triangles, {view.description}")
+
+    scene.frame_set(FRAME)
+    bounces = scene.reflmorph.bounces
+    print(f"3/5 frame {FRAME}: environment map, Cycles, reflection morphing")
+    render_camera(context, cache, size=SIZE, view=view)  # the cell's textures, once
+    morph, t_morph = _timed(lambda: render_camera(context, cache, size=SIZE, view=view))
+    env, t_env = _timed(lambda: render_camera(context, cache, size=SIZE, view=view, reflections="envmap"))
+    cycles, t_cycles = _timed(lambda: render_cycles(scene, size=SIZE, samples=64))
+    truth = render_positions(scene, size=SIZE, reflections=bounces)
+    judged = truth.mirror & (truth.object_index >= 0)
+    errors = {}
+    for name, kind in (("environment map", "envmap"), ("reflection morphing", "morph")):
+        f = render_camera(context, cache, size=SIZE, view=view, mode=shaders.POSITION, reflections=kind)
+        errors[name] = mirror_error(truth.position, judged, f.colour[..., :3], f.colour[..., 3] > 0.5)
+
+    print("4/5 figure")
+    e_env, e_morph = errors["environment map"], errors["reflection morphing"]
+    figure = compose(
+        [[to_srgb8(env.colour), to_srgb8(cycles), to_srgb8(morph.colour)],
+         [heat_map(e_env), _positions_image(truth), heat_map(e_morph)]],
+        [["Environment map (cube map at the mirror centre)", "Cycles, ray traced (64 samples)", "Reflection morphing"],
+         [f"env. map vs Cycles: {100 * e_env.share_within(1):.1f}% of mirror px within 1 px",
+          "what each pixel sees (Cycles, position-coded)",
+          f"morphing vs Cycles: {100 * e_morph.share_within(1):.1f}% within 1 px"]],
+        title=f"{SCENE.name}, frame {FRAME}: heat maps blue 0 px .. red >= 8 px off, magenta missed")
+    write_png(out / "figure1.png", figure)
+
+    print(f"5/5 flythrough, frames {scene.frame_start}-{scene.frame_end} step {FLY_STEP}")
+    frames, times = [], []
+    for i, k in enumerate(range(scene.frame_start, scene.frame_end + 1, FLY_STEP)):
+        scene.frame_set(k)
+        f, t = _timed(lambda: render_camera(context, cache, size=SIZE, view=view))
+        times.append(t)
+        path = out / "flythrough" / f"frame_{i:03d}.png"
+        write_png(path, to_srgb8(f.colour))
+        frames.append(path)
+        print(f"\r    {i + 1} frames", end="", flush=True)
+    video = write_video(frames, out / "flythrough.mp4")
+    print(f"\n    {out / 'flythrough'}/ ({len(frames)} PNG frames){' and flythrough.mp4' if video else ''}")
+
+    print(f"\nFrame {FRAME} at {SIZE[0]}x{SIZE[1]}, reflections against Cycles ({int(judged.sum()):,} mirror pixels):")
+    print(f"  {'method':<24} {'per frame':>12} {'within 1 px':>12} {'within 2 px':>12} {'missed':>8}")
+    print(f"  {'environment map':<24} {t_env * 1000:10.0f}ms {100 * e_env.share_within(1):11.1f}% "
+          f"{100 * e_env.share_within(2):11.1f}% {100 * e_env.misses():7.1f}%")
+    print(f"  {'Cycles (64 spp)':<24} {t_cycles:11.1f}s {'(reference)':>12}")
+    print(f"  {'reflection morphing':<24} {t_morph * 1000:10.0f}ms {100 * e_morph.share_within(1):11.1f}% "
+          f"{100 * e_morph.share_within(2):11.1f}% {100 * e_morph.misses():7.1f}%")
+    print(f"  flythrough frames: {1000 * np.median(times):.0f} ms median (offscreen, software GPU: llvmpipe here)")
+    print(f"\nwrote {out / 'figure1.png'}; done in {time.perf_counter() - start:.0f} s")
     return 0
 
 

@@ -169,4 +169,60 @@ class REFLMORPH_OT_live(bpy.types.Operator):
         return {"FINISHED"}
 
 
-CLASSES = (REFLMORPH_OT_add_volume, REFLMORPH_OT_build_cache, REFLMORPH_OT_cancel_build, REFLMORPH_OT_live)
+class REFLMORPH_OT_error_map(bpy.types.Operator):
+    """Render the scene camera's view both ways (Cycles ray tracing and reflection morphing) and
+    show, per mirror pixel, how many pixels off the morphed reflection is: where to add sampling
+    locations"""
+
+    bl_idname = "reflmorph.error_map"
+    bl_label = "Error vs Ray Traced"
+
+    scale: bpy.props.FloatProperty(name="Scale", default=0.5, min=0.05, max=1.0, subtype="FACTOR",
+                                   description="Share of the render resolution to compare at")
+
+    def execute(self, context):
+        from ..core.compare import heat_map, mirror_error
+        from . import groundtruth, render
+        from .gpu import shaders
+
+        scene = context.scene
+        if scene.camera is None:
+            self.report({"ERROR"}, "the scene has no camera to compare from")
+            return {"CANCELLED"}
+        try:
+            cache = scn.open_current_cache(context)
+        except ReflMorphError as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        r = scene.render
+        size = tuple(max(16, int(v * r.resolution_percentage / 100 * self.scale)) for v in (r.resolution_x, r.resolution_y))
+        truth = groundtruth.render_positions(scene, size=size, reflections=cache.settings.bounces)
+        ours = render.render_camera(context, cache, size=size, mode=shaders.POSITION)
+        judged = truth.mirror & (truth.object_index >= 0)
+        if not judged.any():
+            self.report({"WARNING"}, "no mirror pixel shows an object from this camera")
+            return {"CANCELLED"}
+        err = mirror_error(truth.position, judged, ours.colour[..., :3], ours.colour[..., 3] > 0.5)
+        show_image("Reflection Error", heat_map(err))
+        self.report({"INFO"}, f"{100 * err.share_within(1):.1f}% of mirror pixels within 1 px of Cycles, "
+                              f"{100 * err.misses():.1f}% missed: see the image 'Reflection Error' "
+                              "(blue 0 px .. red 8+ px, magenta missed)")
+        return {"FINISHED"}
+
+
+def show_image(name: str, rgb: np.ndarray):
+    """Put (H, W, 3) uint8 pixels (row 0 at the top) into an image datablock, replacing it."""
+    h, w = rgb.shape[:2]
+    image = bpy.data.images.get(name)
+    if image is None or tuple(image.size) != (w, h):
+        if image is not None:
+            bpy.data.images.remove(image)
+        image = bpy.data.images.new(name, w, h)
+    rgba = np.concatenate([rgb[::-1], np.full((h, w, 1), 255, np.uint8)], axis=2).astype(np.float32) / 255
+    image.pixels.foreach_set(rgba.ravel())
+    image.update()
+    return image
+
+
+CLASSES = (REFLMORPH_OT_add_volume, REFLMORPH_OT_build_cache, REFLMORPH_OT_cancel_build, REFLMORPH_OT_live,
+           REFLMORPH_OT_error_map)

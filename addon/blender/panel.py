@@ -81,6 +81,7 @@ class REFLMORPH_PT_sidebar(bpy.types.Panel):
                         depress=on)
         if on:
             layout.label(text=live.session().view.description, icon="INFO")
+        layout.operator(operators.REFLMORPH_OT_error_map.bl_idname, icon="IMAGE_DATA")
         rv3d = context.region_data
         if on and rv3d is not None and not rv3d.is_perspective:
             layout.label(text="orthographic view: no eye point, reflections hidden", icon="INFO")

@@ -123,8 +123,8 @@ class ReflectionView:
     @property
     def description(self) -> str:
         if self.path == "GPU":
-            return "GPU path: every vertex morphed in a compute shader each frame"
-        return "CPU path: static vertices morphed once per cell, moving ones every frame"
+            return "GPU: every vertex morphed each frame"
+        return "CPU: static once per cell, moving each frame"
 
     def _moving(self, ob, depsgraph) -> Geometry:
         """Refined in world space where the object is now, kept in object space to follow it."""

@@ -103,6 +103,29 @@ class Cache:
             raise CorruptCacheError(f"cache file {path} lacks {e}; rebuild the cache") from e
         return LocationProjector(rays, octree)
 
+    def prefetch(self, indices, then=None):
+        """Load locations in a background thread (and run ``then(projector)`` on each), so
+        that the next cell the eye enters is ready; returns the future of the whole batch."""
+        global _PREFETCH
+        if _PREFETCH is None:
+            _PREFETCH = ThreadPoolExecutor(max_workers=1, thread_name_prefix="reflmorph-prefetch")
+
+        def work():
+            for i in indices:
+                projector = self.location(i)
+                if then is not None:
+                    then(projector)
+
+        return _PREFETCH.submit(work)
+
+    def neighbours(self, cell: CellLocation) -> list[int]:
+        """Locations of the cells around ``cell`` that are not its own corners."""
+        n = np.asarray(self.grid.shape)
+        # The neighbouring cells' corners: nodes from one below the cell to two above it.
+        offsets = np.stack(np.meshgrid(*(np.arange(-1, 3),) * 3, indexing="ij"), axis=-1).reshape(-1, 3)
+        around = np.unique(self.grid.index(np.clip(np.asarray(cell.cell) + offsets, 0, n - 1)))
+        return sorted(set(around.tolist()) - set(cell.corners.tolist()))
+
     def project(self, points, location_index: int) -> list[Projection]:
         """Every layer's projection of points at one sampling location."""
         return self.location(location_index).project(np.asarray(points, np.float64))
@@ -190,6 +213,7 @@ class StaticPoints:
 # numpy release the GIL, so threads scale).
 _PARALLEL_MIN = 20_000
 _POOL: ThreadPoolExecutor | None = None
+_PREFETCH: ThreadPoolExecutor | None = None
 
 
 def _in_parallel(fn, items: np.ndarray):

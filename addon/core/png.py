@@ -22,3 +22,9 @@ def write_png(path, pixels: np.ndarray):
     data = b"\x89PNG\r\n\x1a\n" + _chunk(b"IHDR", header) + _chunk(b"IDAT", zlib.compress(raw, 6)) + _chunk(b"IEND", b"")
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     Path(path).write_bytes(data)
+
+
+def read_png_size(path) -> tuple[int, int]:
+    """(width, height) from a PNG's header."""
+    header = Path(path).read_bytes()[16:24]
+    return struct.unpack(">II", header)

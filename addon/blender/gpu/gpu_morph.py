@@ -428,6 +428,7 @@ class GpuMorph:
     def __init__(self, cache):
         self.cache = cache
         self._cell: GpuCell | None = None
+        self.prefetched = None  # the future of the neighbouring cells' data
         self._params = gpu.types.GPUUniformBuf(gpu.types.Buffer("FLOAT", _PARAM_FLOATS, np.zeros(_PARAM_FLOATS, np.float32)))
 
     def _frame(self, eye, cell, layer):
@@ -451,6 +452,8 @@ class GpuMorph:
         cell = self.cache.locate(eye)
         if self._cell is None or self._cell.cell != cell.cell:
             self._cell = GpuCell(self.cache, cell)
+            fine = self._cell.fine
+            self.prefetched = self.cache.prefetch(self.cache.neighbours(cell), lambda p: p.gpu_layers(fine))
         sh = morph_shader()
         items = []
         for layer in self._cell.layers:

@@ -97,6 +97,7 @@ class StaticReflections:
         if cell.cell != self._cell:
             self._rebuild(cell)
             self._cell = cell.cell
+            self.cache.prefetch(self.cache.neighbours(cell))  # loaded from disk in the background
         eyes = self.cache.grid.locations()[cell.corners]
         params = np.concatenate([np.column_stack([eyes, cell.weights]).ravel(), np.asarray(eye, float), [morph.MIN_WEIGHT]])
         self._params.update(gpu.types.Buffer("FLOAT", 36, params.astype(np.float32)))

@@ -3,8 +3,7 @@
 ``render_cycles`` is a plain Cycles CPU render of the scene as it is (its materials, lights and world).
 ``render_positions`` renders, for every pixel, the world position of the diffuse surface point seen
 through it, directly or through any number of mirror bounces (the reflectors become perfect mirrors),
-whether the pixel's first hit is a reflector, and which diffuse object is seen. The recipe (verified in
-the Cycles spike, /work/spikes/cycles/REPORT.md) is:
+whether the pixel's first hit is a reflector, and which diffuse object is seen. The recipe is:
 
 - 1 sample per pixel, Gaussian filter of width 0.01: the camera ray goes through the pixel centre;
 - through ``view_layer.material_override``, one temporary material for every object: reflectors
@@ -13,7 +12,7 @@ the Cycles spike, /work/spikes/cycles/REPORT.md) is:
   (object id, 0, 0) names the object. The two branches are told apart by the Object Info node's
   Object Index, a temporary ``pass_index`` (reflectors 1, diffuse object k gets k + 2);
 - through ``view_layer.world_override``, a black world; lights hidden from the render; clamps 0,
-  Filter Glossy 0, caustics on, 8 glossy bounces, view transform Standard;
+  Filter Glossy 0, caustics on, glossy bounces for the reflections asked for, view transform Standard;
 - a multilayer float32 uncompressed EXR (Combined, Position, Object Index) read back with the numpy
   reader below (Blender 5.0 writes multilayer EXR as multi-part files).
 
@@ -39,7 +38,10 @@ from pathlib import Path
 import bpy
 import numpy as np
 
-GEOMETRY_TYPES = {"MESH", "CURVE", "SURFACE", "META", "FONT", "CURVES", "POINTCLOUD", "VOLUME"}
+from .scene import is_reflector
+
+# Everything Cycles renders (a wider set than the add-on reflects, scene.GEOMETRY_TYPES).
+RENDERED_TYPES = {"MESH", "CURVE", "SURFACE", "META", "FONT", "CURVES", "POINTCLOUD", "VOLUME"}
 MIRROR_PASS_INDEX = 1
 FIRST_DIFFUSE_PASS_INDEX = 2
 
@@ -53,11 +55,6 @@ class PositionFrame:
     object_index: np.ndarray  # (H, W) int: index into ``objects`` of the object seen, -1 for the background
     objects: list  # names of the diffuse objects
     surface: np.ndarray  # (H, W, 3) float32: the first hit (the mirror point on mirror pixels); NaN on background
-
-
-def is_reflector(ob) -> bool:
-    rm = getattr(ob, "reflmorph", None)
-    return ob.type == "MESH" and rm is not None and bool(rm.reflector)
 
 
 # -- changing settings and putting them back ------------------------------------------------------
@@ -267,7 +264,7 @@ def render_positions(scene=None, camera=None, size=None, reflections: int = 8) -
     scene = scene or bpy.context.scene
     bounces = reflections - 1
     layer = _target_layer(scene)
-    geometry = [ob for ob in scene.objects if ob.type in GEOMETRY_TYPES]
+    geometry = [ob for ob in scene.objects if ob.type in RENDERED_TYPES]
     diffuse = sorted((ob for ob in geometry if not is_reflector(ob)), key=lambda ob: ob.name)
     undo = _Undo()
     temp = []

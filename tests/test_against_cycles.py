@@ -1,0 +1,69 @@
+"""The add-on's images against Cycles on the shipped scenes: per mirror pixel, how far (in
+pixels) the ray-traced image shows the point that reflection morphing shows there."""
+
+import shutil
+
+import numpy as np
+import pytest
+
+from blender_support import bpy_ready
+
+ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]
+SIZE = (320, 180)
+# (scene, frames, least share of mirror pixels within 1 px of Cycles)
+CASES = [
+    ("sphere_mirror", (1, 30), 0.95),
+    ("two_mirrors", (1, 30), 0.95),
+    ("moving_object", (1, 30), 0.95),
+    # Concave torus parts show a point more than once; one image per layer is kept.
+    ("curved_reflectors", (1,), 0.88),
+]
+
+
+@pytest.fixture(scope="module")
+def results(tmp_path_factory):
+    bpy = bpy_ready()
+    from addon.blender import scene as scn
+    from addon.blender.gpu import shaders
+    from addon.blender.render import render_camera
+    from addon.blender.view import ReflectionView
+    from addon.core.compare import mirror_error
+    from addon.blender.groundtruth import render_positions
+
+    out = {}
+    for name, frames, _ in CASES:
+        folder = tmp_path_factory.mktemp(name)
+        shutil.copy(ROOT / "sample_scenes" / f"{name}.blend", folder)
+        bpy.ops.wm.open_mainfile(filepath=str(folder / f"{name}.blend"))
+        assert bpy.ops.reflmorph.build_cache() == {"FINISHED"}
+        context = bpy.context
+        cache = scn.open_current_cache(context)
+        view = ReflectionView(context, cache)
+        for frame in frames:
+            context.scene.frame_set(frame)
+            truth = render_positions(context.scene, size=SIZE, reflections=context.scene.reflmorph.bounces)
+            judged = truth.mirror & (truth.object_index >= 0)
+            for kind in ("morph", "envmap"):
+                f = render_camera(context, cache, size=SIZE, view=view, mode=shaders.POSITION, reflections=kind)
+                out[name, frame, kind] = mirror_error(truth.position, judged, f.colour[..., :3], f.colour[..., 3] > 0.5)
+    return out
+
+
+@pytest.mark.parametrize("name, frames, least", CASES)
+def test_morphing_agrees_with_cycles(results, name, frames, least):
+    for frame in frames:
+        e = results[name, frame, "morph"]
+        assert e.mask.sum() > 1000
+        assert e.share_within(1.0) >= least, (frame, e.share_within(1.0))
+
+
+def _clipped_mean(e, cap=9.0):
+    return float(np.minimum(e.pixels[e.mask], cap).mean())
+
+
+@pytest.mark.parametrize("name", ["sphere_mirror", "moving_object"])
+def test_environment_map_is_ten_times_worse(results, name):
+    for frame in (1, 30):
+        morph, env = results[name, frame, "morph"], results[name, frame, "envmap"]
+        assert _clipped_mean(env) >= 10 * _clipped_mean(morph)
+        assert env.share_within(1.0) < 0.1
