@@ -17,16 +17,12 @@ ROW, WIDTH, PAD = 28, 380, 10
 
 
 def panel_image(rows) -> np.ndarray:
-    import blf
     import gpu
     from gpu_extras.batch import batch_for_shader
-    from mathutils import Matrix
 
-    from addon.blender.gpu.context import ensure_gpu
+    from validation.figure import draw_2d, text
 
-    ensure_gpu()
     H = (len(rows) + 1) * ROW + 2 * PAD
-    off = gpu.types.GPUOffScreen(WIDTH, H, format="RGBA8")
     sh = gpu.shader.from_builtin("UNIFORM_COLOR")
 
     def rect(x0, y0, x1, y1, colour):
@@ -35,41 +31,25 @@ def panel_image(rows) -> np.ndarray:
         sh.uniform_float("color", colour)
         batch.draw(sh)
 
-    try:
-        with off.bind():
-            fb = gpu.state.active_framebuffer_get()
-            fb.clear(color=(0.16, 0.16, 0.16, 1.0))
-            with gpu.matrix.push_pop(), gpu.matrix.push_pop_projection():
-                gpu.matrix.load_identity()
-                gpu.matrix.load_projection_matrix(Matrix(((2 / WIDTH, 0, 0, -1), (0, 2 / H, 0, -1), (0, 0, 1, 0), (0, 0, 0, 1))))
-                y = H - PAD - ROW
-                rect(0, y, WIDTH, y + ROW, (0.22, 0.22, 0.22, 1))
-                _text(blf, "Reflection Morphing", PAD, y + 8, 15, (1, 1, 1))
-                for kind, _, text, depth in rows:
-                    y -= ROW
-                    x = PAD + 12 * depth
-                    if depth:
-                        rect(x - 6, y, WIDTH - PAD + 4, y + ROW, (0.19, 0.19, 0.19, 1))
-                    if kind == "operator":
-                        rect(x, y + 3, WIDTH - PAD, y + ROW - 3, (0.33, 0.33, 0.33, 1))
-                        _text(blf, text, x + (WIDTH - PAD - x) / 2 - 3.6 * len(text), y + 9, 13, (0.95, 0.95, 0.95))
-                    elif kind in {"prop", "progress"}:
-                        rect(x, y + 3, WIDTH - PAD, y + ROW - 3, (0.11, 0.11, 0.11, 1))
-                        _text(blf, text, x + 8, y + 9, 13, (0.9, 0.9, 0.9))
-                    else:
-                        _text(blf, text, x, y + 9, 13, (0.8, 0.8, 0.8))
-            out = np.empty(WIDTH * H * 4, np.float32)
-            fb.read_color(0, 0, WIDTH, H, 4, 0, "FLOAT", data=gpu.types.Buffer("FLOAT", out.size, out))
-    finally:
-        off.free()
-    return (np.clip(out.reshape(H, WIDTH, 4)[::-1, :, :3], 0, 1) * 255).astype(np.uint8)
+    def draw():
+        y = H - PAD - ROW
+        rect(0, y, WIDTH, y + ROW, (0.22, 0.22, 0.22, 1))
+        text("Reflection Morphing", PAD, y + 8, 15, (1, 1, 1))
+        for kind, _, words, depth in rows:
+            y -= ROW
+            x = PAD + 12 * depth
+            if depth:
+                rect(x - 6, y, WIDTH - PAD + 4, y + ROW, (0.19, 0.19, 0.19, 1))
+            if kind == "operator":
+                rect(x, y + 3, WIDTH - PAD, y + ROW - 3, (0.33, 0.33, 0.33, 1))
+                text(words, x + (WIDTH - PAD - x) / 2 - 3.6 * len(words), y + 9, 13)
+            elif kind in {"prop", "progress"}:
+                rect(x, y + 3, WIDTH - PAD, y + ROW - 3, (0.11, 0.11, 0.11, 1))
+                text(words, x + 8, y + 9, 13, (0.9, 0.9, 0.9))
+            else:
+                text(words, x, y + 9, 13, (0.8, 0.8, 0.8))
 
-
-def _text(blf, text, x, y, size, colour):
-    blf.size(0, size)
-    blf.color(0, *colour, 1.0)
-    blf.position(0, x, y, 0)
-    blf.draw(0, text)
+    return draw_2d(WIDTH, H, draw, background=(0.16, 0.16, 0.16, 1.0))
 
 
 def main() -> int:
