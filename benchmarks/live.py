@@ -4,6 +4,7 @@ numpy's, and Embree tracing the same frame's reflections directly."""
 
 from __future__ import annotations
 
+import contextlib
 import sys
 import tempfile
 import time
@@ -82,6 +83,18 @@ def _timed(fn) -> float:
     return time.perf_counter() - t
 
 
+@contextlib.contextmanager
+def _dispatch_skipped(gpu):
+    """llvmpipe runs a compute dispatch on the calling CPU thread; a real GPU queues it. Skipping
+    it leaves what the CPU does per frame on a real GPU: uniforms and the dispatch call."""
+    dispatch = gpu.compute.dispatch
+    gpu.compute.dispatch = lambda *args: None
+    try:
+        yield
+    finally:
+        gpu.compute.dispatch = dispatch
+
+
 def _frames(frame, eyes):
     out = [frame(e) for e in eyes]
     return np.median([o[0] for o in out]), np.median([o[1] for o in out])
@@ -113,8 +126,10 @@ def _one_size(n: int, dynamic: bool, folder: Path):
         cpu, total = _frames(frame, eyes[1:])
         # Our own per-frame work, without drawing: uniforms (and, GPU path, the dispatch).
         own = np.median([_timed(lambda: view.items(e, frame.objects)) for e in eyes[1:]])
+        with _dispatch_skipped(frame.gpu):
+            uniforms = np.median([_timed(lambda: view.items(e, frame.objects)) for e in eyes[1:]])
         change = frame(other)[1]
-        out[path] = dict(setup=setup, first=first, cpu=cpu, total=total, change=change, own=own,
+        out[path] = dict(setup=setup, first=first, cpu=cpu, total=total, change=change, own=own, uniforms=uniforms,
                          triangles=len(view.static_geometry.mesh.triangles) + sum(
                              len(g.mesh.triangles) for g in view.moving_geometry.values()),
                          vertices=len(view.static_geometry.mesh.positions) + sum(
@@ -205,6 +220,9 @@ def run():
                     p = r[path]
                     row(f"{path} path: frame (morph + upload + draw, GPU finished)", p["total"] * 1000, "ms")
                     row(f"{path} path: its own per-frame work, no drawing", p["own"] * 1000, "ms")
+                    if path == "GPU":
+                        row("GPU path: the same, compute shader not run (a real GPU's CPU cost)",
+                            p["uniforms"] * 1000, "ms")
                     row(f"{path} path: cell change frame", p["change"] * 1000, "ms")
                     row(f"{path} path: first frame after setup ({p['setup']:.2f} s setup)", p["first"] * 1000, "ms")
                 row("GPU path speed-up over CPU path, per frame", r["CPU"]["total"] / r["GPU"]["total"], "x")
