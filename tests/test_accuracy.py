@@ -1,9 +1,12 @@
 """Reflection points against exact answers, in pixels of a 1080p camera (40 degrees vertical)."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
-from addon.core import BuildSettings, Grid, build_cache
+from addon.core import BuildSettings, Grid, Mesh, build_cache, morph
+from addon.core.primitives import quad
 from validation.exact import PixelCamera, environment_map_reflection, plane_reflection, sphere_reflection
 from validation.scenes import wall_mirror
 
@@ -118,3 +121,46 @@ def test_two_facing_mirrors_second_order(tmp_path):
     err1, ok1 = _errors(first, A, seen1, eye, [0, 0, 0])
     assert ok1.sum() >= 0.98 * seen1.sum() and np.percentile(err1, 99) <= 0.05
     assert np.allclose(first.virtual_point[ok1], image[ok1], atol=1e-3)
+
+
+def test_no_patch_across_an_occlusion_edge(tmp_path):
+    """One reflector of two parallel steps, the near one hiding part of the far one: the rays
+    on either side of the near step's edge start a whole unit apart, and a patch between them
+    would reflect points from thin air. Every valid answer lies on a step, exactly."""
+    near = quad([0.0, -1.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.5])
+    far = quad([-1.0, 1.0, 0.0], [0.0, 1.5, 0.0], [0.0, 0.0, 1.5])
+    steps = Mesh(np.concatenate([near.vertices, far.vertices]),
+                 np.concatenate([near.triangles, far.triangles + len(near.vertices)]), None, "steps")
+    box = (np.array([-3.0, -6.0, -4.0]), np.array([6.0, 6.0, 4.0]))
+    grid = Grid([4.0, -0.2, -0.2], [4.4, 0.2, 0.2], (2, 2, 2))
+    cache = build_cache([steps], [], grid, BuildSettings(ray_map=128), tmp_path / "steps.reflmorph", box=box)
+    P = np.random.default_rng(3).uniform([0.3, -1.0, -1.0], [4.0, 1.0, 1.0], (100_000, 3))
+    eye = cache.grid.locations()[0]
+    (p,) = cache.project(P, 0)
+    A = p.reflection_point[p.valid]
+    on_near, on_far = np.abs(A[:, 0]) < 1e-4, np.abs(A[:, 0] + 1) < 1e-4
+    assert p.valid.sum() > 0.8 * len(P)
+    assert np.all(on_near | on_far)
+    exact = np.where(on_near[:, None], plane_reflection([0, 0, 0], [1, 0, 0], eye, P[p.valid]),
+                     plane_reflection([-1, 0, 0], [1, 0, 0], eye, P[p.valid]))
+    assert np.abs(A - exact).max() < 1e-3
+
+
+def test_blend_keeps_to_one_image(sphere_cache, sphere_scene):
+    """Corners that found another image of a point (here: their answers moved far across the
+    mirror) count as not seeing it, rather than pulling the blend between the two images."""
+    P = sphere_scene.points(5_000)
+    eye = np.array([4.8, 0.1, 0.4])
+    per_corner = [(w, sphere_cache.location(i).rays, p) for w, i, (p,) in sphere_cache.static(P).corners(eye)]
+    light = range(len(per_corner) - 3, len(per_corner))  # the three lightest corners
+
+    def blend(change):
+        return morph.combine([(w, rays, [change(p) if k in light else p]) for k, (w, rays, p) in enumerate(per_corner)],
+                             eye)[0]
+
+    everyone = blend(lambda p: p)
+    moved = blend(lambda p: replace(p, reflection_point=p.reflection_point + [0.0, 0.0, 0.6]))
+    unseen = blend(lambda p: replace(p, valid=np.zeros_like(p.valid)))
+    assert unseen.valid.sum() > 0.95 * everyone.valid.sum()
+    assert np.array_equal(moved.valid, unseen.valid)
+    assert np.allclose(moved.virtual_point[moved.valid], unseen.virtual_point[unseen.valid], atol=1e-9)

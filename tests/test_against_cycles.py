@@ -16,7 +16,7 @@ CASES = [
     ("two_mirrors", (1, 30), 0.95),
     ("moving_object", (1, 30), 0.95),
     # Concave torus parts show a point more than once; one image per layer is kept.
-    ("curved_reflectors", (1,), 0.88),
+    ("curved_reflectors", (1,), 0.94),
 ]
 
 
@@ -45,7 +45,8 @@ def results(tmp_path_factory):
             judged = truth.mirror & (truth.object_index >= 0)
             for kind in ("morph", "envmap"):
                 f = render_camera(context, cache, size=SIZE, view=view, mode=shaders.POSITION, reflections=kind)
-                out[name, frame, kind] = mirror_error(truth.position, judged, f.colour[..., :3], f.colour[..., 3] > 0.5)
+                out[name, frame, kind] = mirror_error(truth.position, judged, f.colour[..., :3], f.colour[..., 3] > 0.5,
+                                                      sky=truth.mirror & (truth.object_index < 0))
     return out
 
 
@@ -55,6 +56,8 @@ def test_morphing_agrees_with_cycles(results, name, frames, least):
         e = results[name, frame, "morph"]
         assert e.mask.sum() > 1000
         assert e.share_within(1.0) >= least, (frame, e.share_within(1.0))
+        # No reflection where the mirror shows only the sky (two images blended, torn patches).
+        assert e.spurious_share() <= 0.01, (frame, e.spurious_share())
 
 
 def _clipped_mean(e, cap=9.0):

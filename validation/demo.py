@@ -76,7 +76,8 @@ def main(out: Path = ROOT / "out") -> int:
     errors = {}
     for name, kind in (("environment map", "envmap"), ("reflection morphing", "morph")):
         f = render_camera(context, cache, size=SIZE, view=view, mode=shaders.POSITION, reflections=kind)
-        errors[name] = mirror_error(truth.position, judged, f.colour[..., :3], f.colour[..., 3] > 0.5)
+        errors[name] = mirror_error(truth.position, judged, f.colour[..., :3], f.colour[..., 3] > 0.5,
+                                    sky=truth.mirror & (truth.object_index < 0))
 
     print("4/5 figure")
     e_env, e_morph = errors["environment map"], errors["reflection morphing"]
@@ -87,7 +88,8 @@ def main(out: Path = ROOT / "out") -> int:
          [f"env. map vs Cycles: {100 * e_env.share_within(1):.1f}% of mirror px within 1 px",
           "what each pixel sees (Cycles, position-coded)",
           f"morphing vs Cycles: {100 * e_morph.share_within(1):.1f}% within 1 px"]],
-        title=f"{SCENE.name}, frame {FRAME}: heat maps blue 0 px .. red >= 8 px off, magenta missed")
+        title=f"{SCENE.name}, frame {FRAME}: heat maps blue 0 px .. red >= 8 px off, magenta missed, "
+              "yellow shown on the sky")
     write_png(out / "figure1.png", figure)
 
     print(f"5/5 flythrough, frames {scene.frame_start}-{scene.frame_end} step {FLY_STEP}")
@@ -104,12 +106,12 @@ def main(out: Path = ROOT / "out") -> int:
     print(f"\n    {out / 'flythrough'}/ ({len(frames)} PNG frames){' and flythrough.mp4' if video else ''}")
 
     print(f"\nFrame {FRAME} at {SIZE[0]}x{SIZE[1]}, reflections against Cycles ({int(judged.sum()):,} mirror pixels):")
-    print(f"  {'method':<24} {'per frame':>12} {'within 1 px':>12} {'within 2 px':>12} {'missed':>8}")
+    print(f"  {'method':<24} {'per frame':>12} {'within 1 px':>12} {'within 2 px':>12} {'missed':>8} {'on sky':>8}")
     print(f"  {'environment map':<24} {t_env * 1000:10.0f}ms {100 * e_env.share_within(1):11.1f}% "
-          f"{100 * e_env.share_within(2):11.1f}% {100 * e_env.misses():7.1f}%")
+          f"{100 * e_env.share_within(2):11.1f}% {100 * e_env.misses():7.1f}% {100 * e_env.spurious_share():7.1f}%")
     print(f"  {'Cycles (64 spp)':<24} {t_cycles:11.1f}s {'(reference)':>12}")
     print(f"  {'reflection morphing':<24} {t_morph * 1000:10.0f}ms {100 * e_morph.share_within(1):11.1f}% "
-          f"{100 * e_morph.share_within(2):11.1f}% {100 * e_morph.misses():7.1f}%")
+          f"{100 * e_morph.share_within(2):11.1f}% {100 * e_morph.misses():7.1f}% {100 * e_morph.spurious_share():7.1f}%")
     print(f"  flythrough frames: {1000 * np.median(times):.0f} ms median (offscreen, software GPU: llvmpipe here)")
     print(f"\nwrote {out / 'figure1.png'}; done in {time.perf_counter() - start:.0f} s")
     return 0

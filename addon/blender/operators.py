@@ -202,11 +202,13 @@ class REFLMORPH_OT_error_map(bpy.types.Operator):
         if not judged.any():
             self.report({"WARNING"}, "no mirror pixel shows an object from this camera")
             return {"CANCELLED"}
-        err = mirror_error(truth.position, judged, ours.colour[..., :3], ours.colour[..., 3] > 0.5)
+        err = mirror_error(truth.position, judged, ours.colour[..., :3], ours.colour[..., 3] > 0.5,
+                           sky=truth.mirror & (truth.object_index < 0))
         show_image("Reflection Error", heat_map(err))
         self.report({"INFO"}, f"{100 * err.share_within(1):.1f}% of mirror pixels within 1 px of Cycles, "
-                              f"{100 * err.misses():.1f}% missed: see the image 'Reflection Error' "
-                              "(blue 0 px .. red 8+ px, magenta missed)")
+                              f"{100 * err.misses():.1f}% missed, {100 * err.spurious_share():.1f}% of the sky shown "
+                              "as objects: see the image 'Reflection Error' (blue 0 px .. red 8+ px, magenta missed, "
+                              "yellow spurious)")
         return {"FINISHED"}
 
 

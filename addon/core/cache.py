@@ -153,7 +153,7 @@ class Cache:
         corners (heaviest first) and blended."""
         corners = _corners(self.locate(eye))
         per_location = self.project_at(points, [i for i, _ in corners])
-        per_corner = [(w, self.location(i).rays.eye, p) for (i, w), p in zip(corners, per_location)]
+        per_corner = [(w, self.location(i).rays, p) for (i, w), p in zip(corners, per_location)]
         return morph.combine(per_corner, eye, min_weight)
 
     def static(self, points, owner=None) -> "StaticPoints":
@@ -205,7 +205,7 @@ class StaticPoints:
         return {i: self.at(i) for i in dict.fromkeys(cell.corners.tolist())}
 
     def morph(self, eye, min_weight: float = morph.MIN_WEIGHT) -> list[Projection]:
-        per_corner = [(w, self.cache.location(i).rays.eye, p) for w, i, p in self.corners(eye)]
+        per_corner = [(w, self.cache.location(i).rays, p) for w, i, p in self.corners(eye)]
         return morph.combine(per_corner, eye, min_weight)
 
 

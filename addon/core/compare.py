@@ -5,7 +5,8 @@ is how far, in pixels, the truth image shows that same point: the offset d of th
 p + d (within a window) whose point is closest to Q(p), accepted when it is within one truth
 pixel's footprint of Q(p). A pixel where we show nothing, or a point the truth shows nowhere
 near, is a miss (error = inf). This is the image-space displacement a viewer sees, whatever
-the surface's distance or slant.
+the surface's distance or slant. Mirror pixels where the truth sees only the background are
+judged apart: showing an object there is *spurious* (a reflection put where there is none).
 """
 
 from __future__ import annotations
@@ -21,6 +22,8 @@ WINDOW = 8  # pixels searched around each mirror pixel
 class MirrorError:
     mask: np.ndarray  # (H, W) bool: mirror pixels where the truth sees an object
     pixels: np.ndarray  # (H, W) float: error in pixels (inf: a miss; NaN off the mask)
+    sky: np.ndarray  # (H, W) bool: mirror pixels where the truth sees only the background
+    spurious: np.ndarray  # (H, W) bool: sky pixels where we show an object
 
     def share_within(self, tolerance_px: float) -> float:
         return float((self.pixels[self.mask] <= tolerance_px).mean())
@@ -30,6 +33,10 @@ class MirrorError:
 
     def misses(self) -> float:
         return float(np.isinf(self.pixels[self.mask]).mean())
+
+    def spurious_share(self) -> float:
+        """Of the mirror pixels that show the background in the truth, the share we fill."""
+        return float(self.spurious.sum() / max(self.sky.sum(), 1))
 
 
 def footprint(truth: np.ndarray) -> np.ndarray:
@@ -43,9 +50,10 @@ def footprint(truth: np.ndarray) -> np.ndarray:
 
 
 def mirror_error(truth_position: np.ndarray, mask: np.ndarray, ours_position: np.ndarray, ours_shown: np.ndarray,
-                 window: int = WINDOW) -> MirrorError:
+                 sky: np.ndarray | None = None, window: int = WINDOW) -> MirrorError:
     """``truth_position`` (H, W, 3) NaN where nothing; ``mask`` the pixels to judge;
-    ``ours_position`` (H, W, 3) with ``ours_shown`` (H, W) where it holds a point."""
+    ``ours_position`` (H, W, 3) with ``ours_shown`` (H, W) where it holds a point; ``sky`` the
+    mirror pixels where the truth shows the background (none if not given)."""
     h, w = mask.shape
     foot = footprint(truth_position)
     pad = np.pad(truth_position, ((window, window), (window, window), (0, 0)), constant_values=np.nan)
@@ -67,12 +75,13 @@ def mirror_error(truth_position: np.ndarray, mask: np.ndarray, ours_position: np
     out = np.full((h, w), np.nan)
     out[mask] = np.inf
     out[ys, xs] = np.where(matched, best, np.inf)
-    return MirrorError(mask, out)
+    sky = np.zeros_like(mask) if sky is None else sky & ~mask
+    return MirrorError(mask, out, sky, sky & ours_shown)
 
 
 def heat_map(err: MirrorError, scale_px: float = 8.0) -> np.ndarray:
     """(H, W, 3) uint8, row 0 at the top: grey off the mirror, blue (0 px) to red (>= scale_px)
-    on it, magenta where a pixel is missed."""
+    on it, magenta where a pixel is missed, yellow where an object is shown on the background."""
     h, w = err.mask.shape
     img = np.full((h, w, 3), 48, np.uint8)
     e = err.pixels[err.mask]
@@ -80,4 +89,5 @@ def heat_map(err: MirrorError, scale_px: float = 8.0) -> np.ndarray:
     colour = (1 - t) * np.array([30, 60, 200]) + t * np.array([230, 40, 30])
     colour[np.isinf(e)] = [230, 0, 230]
     img[err.mask] = colour.astype(np.uint8)
+    img[err.spurious] = [240, 220, 40]
     return img[::-1]

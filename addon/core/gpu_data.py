@@ -2,8 +2,10 @@
 
 Per layer:
 - ``maps`` (2, W, W, 4) float32, two texture layers: (S.xyz, path before S) and (R.xyz,
-  segment length) per texel; the path is -1 where the texel is not in the layer (its values
-  are still finite, padded from the neighbours, so a Newton step that strays stays finite);
+  segment length) per texel, the length stored as -1 - length where the patch cell that starts
+  at this texel is not valid (projection's PatchTable.valid: outside the layer, or torn).
+  Values outside the layer are still finite, padded from the neighbours, so a Newton step that
+  strays stays finite;
 - ``seeds`` (2, G, G, G, 3, 4) float32, two grids [grid, z, y, x]: over the scene box, and a
   finer one around the reflectors (where reflected rays crowd); a point uses the finer one
   when it is inside. Per cell: where to start Newton for a point in it. Texel 0 = (ci, cj,
@@ -57,8 +59,12 @@ def gpu_layers(projector: LocationProjector, fine, grid: int = SEED_GRID) -> lis
     out = []
     for l, (layer, p) in enumerate(zip(projector.layers, projections)):
         tex = np.nan_to_num(table.texels[l])
-        maps = np.stack([np.concatenate([tex[..., 0:3], np.where(table.texel_valid[l], tex[..., 6], -1.0)[..., None]], -1),
-                         np.concatenate([tex[..., 3:6], tex[..., 7:8]], -1)]).astype(np.float32)
+        n = table.size - 1
+        cell_valid = np.zeros(tex.shape[:2], bool)
+        cell_valid[:n, :n] = table.valid[l * n * n:(l + 1) * n * n].reshape(n, n)
+        length = np.where(cell_valid, tex[..., 7], -1.0 - tex[..., 7])
+        maps = np.stack([np.concatenate([tex[..., 0:3], tex[..., 6:7]], -1),
+                         np.concatenate([tex[..., 3:6], length[..., None]], -1)]).astype(np.float32)
         seeds = np.zeros((len(centres), 3, 4), np.float32)
         v = p.valid
         seeds[v, 0, :2] = p.pixel[v]

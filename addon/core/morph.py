@@ -19,15 +19,19 @@ from __future__ import annotations
 
 import numpy as np
 
+from .location import LocationRays
 from .projection import Projection
 
 # A point is shown when the corners where it is valid hold at least this share of the weight.
 MIN_WEIGHT = 0.5
+# Corners show the same image of a point when their predictions for the eye lie within this
+# many rays of the map apart (seen from the eye); distinct images of a point lie further apart.
+AGREE_PIXELS = 8.0
 
 
 def path_after(p: Projection, eye) -> np.ndarray:
     """Path length from the reflection point to the point itself."""
-    return p.depth - np.linalg.norm(p.reflection_point - eye, axis=1)
+    return p.depth - np.sqrt(_sum_squares(p.reflection_point - eye))
 
 
 def guesses_from(known: dict[tuple, np.ndarray], projector) -> dict[tuple, np.ndarray]:
@@ -54,40 +58,96 @@ def remember(known: dict[tuple, np.ndarray], projections: list[Projection]):
         A[p.valid] = p.reflection_point[p.valid]
 
 
-def combine(per_corner: list[tuple[float, np.ndarray, list[Projection]]], eye, min_weight: float = MIN_WEIGHT,
+def combine(per_corner: list[tuple[float, LocationRays, list[Projection]]], eye, min_weight: float = MIN_WEIGHT,
             ) -> list[Projection]:
-    """Trilinear blend of corner projections ``(weight, location, projections)`` for ``eye``."""
+    """Trilinear blend of corner projections ``(weight, location rays, projections)`` for
+    ``eye``, heaviest corner first."""
     eye = np.asarray(eye, np.float64)
     total = sum(w for w, _, _ in per_corner)
-    acc: dict[tuple, list] = {}
-    for w, location, projections in per_corner:
-        for p in projections:
-            a = acc.get(p.layer)
-            if a is None:
-                n = len(p.valid)
-                a = acc[p.layer] = [np.zeros(n), np.zeros((n, 3)), np.zeros(n), np.zeros((n, 3)), np.zeros(n)]
-            wv = np.where(p.valid, w, 0.0)
-            offset = eye - location
-            a[0] += wv
-            a[1] += wv[:, None] * np.where(p.valid[:, None], p.reflection_point, 0.0)
-            a[2] += wv * np.where(p.valid, path_after(p, location), 0.0)
-            if p.eye_jacobian is not None:
-                a[3] += wv[:, None] * np.where(p.valid[:, None], p.eye_jacobian @ offset, 0.0)
-                a[4] += wv * np.where(p.valid, p.path_gradient @ offset, 0.0)
-    # Ray-map pixels at the heaviest corner (all of a triangle's vertices in one map) let the
-    # caller find triangles that straddle a fold or a silhouette.
-    pixels = {p.layer: np.where(p.valid[:, None], p.pixel, np.nan) for p in per_corner[0][2] if p.pixel is not None}
+    layers = list(dict.fromkeys(p.layer for _, _, projections in per_corner for p in projections))
+    heaviest = per_corner[0][1]
     out = []
-    for layer, (wsum, A, after, step, after_step) in acc.items():
-        valid = wsum >= min_weight * total
+    for layer in layers:
+        corners = [(w, rays.eye, p) for w, rays, ps in per_corner for p in ps if p.layer == layer]
+        w = np.array([c[0] for c in corners])
+        valid = np.stack([p.valid for _, _, p in corners])  # (C, N)
+        # Values where a corner does not see the point are NaN or meaningless: masked by ``valid``.
+        A = np.stack([p.reflection_point for _, _, p in corners])
+        after = np.stack([path_after(p, e) for _, e, p in corners])
+        step = np.stack([np.zeros_like(p.reflection_point) if p.eye_jacobian is None else
+                         np.einsum("nij,j->ni", p.eye_jacobian, eye - e) for _, e, p in corners])
+        after_step = np.stack([np.zeros(len(p.valid)) if p.path_gradient is None else p.path_gradient @ (eye - e)
+                               for _, e, p in corners])
+        cam = heaviest.cameras[layer[0]]
+        valid = valid & agreeing(valid, A + step, w, eye, AGREE_PIXELS * pixel_angle(cam))
+        wsum = w @ valid
+        shown = wsum >= min_weight * total
         safe = np.where(wsum > 0, wsum, 1.0)
         # Half steps cancel the blend's second-order error when every corner counts; over a
         # subset of corners the blend is lopsided and whole (first-order) steps are better.
         half = np.where(wsum >= total * (1 - 1e-9), 0.5, 1.0)
-        A = np.where(valid[:, None], (A + half[:, None] * step) / safe[:, None], np.nan)
-        to_A = A - eye
+        A_eye = np.where(shown[:, None], (_blend(w, valid, A) + half[:, None] * _blend(w, valid, step)) / safe[:, None], np.nan)
+        to_A = A_eye - eye
         dist = np.linalg.norm(to_A, axis=1)
-        depth = np.where(valid, dist + (after + half * after_step) / safe, np.nan)
-        virtual = eye + to_A / np.where(valid, dist, 1.0)[:, None] * depth[:, None]
-        out.append(Projection(layer, valid, A, depth, virtual, pixels.get(layer)))
+        depth = np.where(shown, dist + (_blend(w, valid, after) + half * _blend(w, valid, after_step)) / safe, np.nan)
+        virtual = eye + to_A / np.where(shown, dist, 1.0)[:, None] * depth[:, None]
+        # Where the heaviest corner's map shows the blended point: all of a triangle's vertices
+        # in one map let the caller find triangles torn across a fold, a silhouette or two images.
+        ci, cj, front = cam.project(np.nan_to_num(A_eye))
+        pixel = np.where((shown & front)[:, None], np.stack([ci, cj], axis=1), np.nan)
+        out.append(Projection(layer, shown, A_eye, depth, virtual, pixel))
     return out
+
+
+def _blend(weight, valid, x):
+    """Sum over corners of weight * x where valid (x: (C, N) or (C, N, 3))."""
+    mask = valid.reshape(valid.shape + (1,) * (x.ndim - 2))
+    return np.einsum("c,c...->...", weight, np.where(mask, x, 0.0))
+
+
+def pixel_angle(camera) -> float:
+    """The angle between neighbouring rays of a ray map (its window is in tangent units)."""
+    x0, x1, y0, y1 = camera.window
+    return float(max(x1 - x0, y1 - y0)) / camera.size
+
+
+def agreeing(valid: np.ndarray, predicted: np.ndarray, weight: np.ndarray, eye, tolerance: float) -> np.ndarray:
+    """(C, N) bool: the corners that show a point's reflection where most of the weight does.
+
+    A mirror can show a point in several places (a concave part, a torus' hole), and neighbouring
+    locations' projections may have found different ones; blending two images puts the point
+    between them, on a part of the mirror that shows something else. Each corner's predicted
+    reflection point for ``eye`` (``predicted`` (C, N, 3), corners heaviest first) is seen in a
+    direction from the eye. The heaviest corner that sees the point leads one image, the first
+    corner more than ``tolerance`` (radians) away from it another; each corner joins the image
+    it is within ``tolerance`` of (a third image is left out), and the heavier image wins. The
+    shaders do the same, corner by corner (shaders.BLEND_CORNERS).
+    """
+    d = predicted - np.asarray(eye, np.float64)
+    d /= np.maximum(np.sqrt(_sum_squares(d)), 1e-300)[..., None]
+    # The common case, quickly: every corner within the tolerance of the heaviest (one image).
+    first = d[np.argmax(valid, axis=0), np.arange(valid.shape[1])]
+    one_image = ((_sum_squares(d - first) <= tolerance ** 2) | ~valid).all(axis=0)
+    out = valid.copy()
+    rest = np.nonzero(~one_image)[0]
+    if len(rest):
+        out[:, rest] = _two_images(valid[:, rest], d[:, rest], weight, tolerance)
+    return out
+
+
+def _two_images(valid, d, weight, tolerance):
+    """agreeing() corner by corner: which image each corner joins, then the heavier image."""
+    leads = [np.full((valid.shape[1], 3), np.nan) for _ in range(2)]
+    members = np.zeros((2,) + valid.shape, bool)
+    for c in range(len(d)):
+        candidate = valid[c].copy()
+        for k, lead in enumerate(leads):
+            new = candidate & np.isnan(lead[:, 0])
+            lead[new] = d[c, new]
+            members[k, c] = candidate & (_sum_squares(d[c] - lead) <= tolerance ** 2)
+            candidate &= ~members[k, c]
+    return np.where(weight @ members[1] > weight @ members[0], members[1], members[0])
+
+
+def _sum_squares(x):
+    return np.einsum("...k,...k->...", x, x)

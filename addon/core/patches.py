@@ -10,6 +10,12 @@ Every layer is grown by a one-texel *halo* extrapolated linearly from its edge: 
 between the last one that hits a reflector and the first that misses still hit it, so without
 the halo a point whose reflection falls within a pixel of a mirror's edge, a silhouette or
 another layer would be lost. The viewport's reflector mask clips whatever lands beyond.
+
+A cell is *torn* when its rays jump, although all four belong to the layer: across a mirror's
+occlusion contour (the near side of a torus in front of its hole) the hit point leaps from one
+surface to another, across a crease of a flat-shaded mirror the direction does. A bilinear
+patch there is a fan of segments that no mirror reflects, and points on it would be shown where
+the mirror shows something else; such cells are not valid.
 """
 
 from __future__ import annotations
@@ -21,6 +27,12 @@ import numpy as np
 from .location import LocationRays
 
 _SHIFTS = ((1, 0), (-1, 0), (0, 1), (0, -1))
+# An edge between two texels is a jump when its start points (or directions) lie this many
+# times further apart than on both neighbouring edges in line with it (near a silhouette the
+# spacing grows smoothly, by under 2.5x per texel), and further than JUMP_FLOOR times the
+# layer's median spacing.
+JUMP = 4.0
+JUMP_FLOOR = 2.0
 
 
 @dataclass(eq=False)
@@ -48,6 +60,10 @@ class PatchTable:
             w = rays.size
             return cls(w, np.zeros((24, 0), np.float32), np.zeros((8, 0), np.float32), np.zeros(0, bool),
                        np.zeros((0, w, w, 8), np.float32), np.zeros((0, w, w), bool))
+        # A path is torn where any of its bounces is.
+        for l, layer in enumerate(rays.layers):
+            for j in range(1, len(layer)):
+                parts[l][2] &= ~parts[rays.layers.index(layer[:j])][5]
         hot, aux, valid = (np.concatenate([p[i] for p in parts]) for i in range(3))
         # Component-major, so that the solver's gathers and arithmetic run on contiguous rows.
         return cls(rays.size, np.ascontiguousarray(hot.T), np.ascontiguousarray(aux.T), valid,
@@ -60,13 +76,36 @@ def _layer_patches(plane, mask):
     valid = _grow(x, mask, extrapolate=True)  # the halo: one ring, part of the layer
     _grow(x, valid.copy(), extrapolate=False, passes=3)  # smooth padding beyond it, not valid
     c = _corners(valid)
-    cell_valid = c[0] & c[1] & c[2] & c[3]
+    torn = _torn(x[..., 0:3], valid) | _torn(x[..., 3:6], valid)
+    cell_valid = c[0] & c[1] & c[2] & c[3] & ~torn
     x00, x10, x01, x11 = _corners(x)
     a, b, cc, d = x00, x10 - x00, x01 - x00, x11 - x10 - x01 + x00
     hot = np.concatenate([a[..., 0:3], b[..., 0:3], cc[..., 0:3], d[..., 0:3],
                           a[..., 3:6], b[..., 3:6], cc[..., 3:6], d[..., 3:6]], axis=-1)
     aux = np.stack([a[..., 6], b[..., 6], cc[..., 6], d[..., 6], a[..., 7], b[..., 7], cc[..., 7], d[..., 7]], axis=-1)
-    return hot.reshape(-1, 24), aux.reshape(-1, 8), cell_valid.reshape(-1), x, valid
+    return [hot.reshape(-1, 24), aux.reshape(-1, 8), cell_valid.reshape(-1), x, valid, torn.reshape(-1)]
+
+
+def _torn(field, valid):
+    """(W-1, W-1) bool: cells with an edge across which ``field`` (W, W, 3) jumps."""
+    torn = np.zeros((field.shape[0] - 1, field.shape[1] - 1), bool)
+    for axis in (0, 1):
+        both = valid[:-1] & valid[1:] if axis == 0 else valid[:, :-1] & valid[:, 1:]
+        step = np.where(both, np.linalg.norm(np.diff(field, axis=axis), axis=2), np.nan)
+        if not both.any():
+            continue
+        before = np.roll(step, 1, axis=axis)
+        after = np.roll(step, -1, axis=axis)
+        edge = [slice(None), slice(None)]
+        edge[axis] = 0
+        before[tuple(edge)] = np.nan
+        edge[axis] = -1
+        after[tuple(edge)] = np.nan
+        with np.errstate(invalid="ignore"):
+            jump = (step > JUMP * np.fmax(before, after)) & (step > JUMP_FLOOR * np.nanmedian(step))
+        # Cell (i, j) has the axis-0 edges (i, j), (i, j + 1) and the axis-1 edges (i, j), (i + 1, j).
+        torn |= jump[:, :-1] | jump[:, 1:] if axis == 0 else jump[:-1] | jump[1:]
+    return torn
 
 
 def _corners(x):

@@ -139,10 +139,10 @@ def map_views(per_location, layers) -> tuple[np.ndarray, np.ndarray]:
 
 
 def straddling(triangles: np.ndarray, pixel: np.ndarray | None, max_pixels: float = STRADDLE_PIXELS) -> np.ndarray:
-    """Triangles whose vertices lie further apart than ``max_pixels`` in one ray map (pixel
-    coordinates per vertex, NaN where unknown)."""
+    """Triangles with two vertices further apart than ``max_pixels`` in one ray map (pixel
+    coordinates per vertex, NaN where unknown: such a vertex is not compared)."""
     if pixel is None:
         return np.zeros(len(triangles), bool)
     q = pixel[triangles]  # (m, 3, 2)
-    span = np.max(np.abs(q - q[:, [1, 2, 0]]), axis=(1, 2))
+    span = np.fmax.reduce(np.abs(q - q[:, [1, 2, 0]]).reshape(len(q), -1), axis=1, initial=0.0)
     return span > max_pixels

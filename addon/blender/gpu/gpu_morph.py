@@ -22,10 +22,10 @@ from .renderer import DrawItem, as_matrix
 
 WIDTH = shaders.CORNER_TEXTURE_WIDTH
 LOCAL_SIZE = 64
-# What the morph writes per vertex and layer: (virtual point, seen), (ray-map pixel at the
-# heaviest corner, uv), (world position), (world normal).
+# What the morph writes per vertex and layer: (virtual point, seen), (the heaviest corner's
+# ray-map pixel of the blended reflection point, uv), (world position), (world normal).
 OUTPUTS = ("morphed", "pixels", "worlds", "normals")
-_PARAM_FLOATS = 64 + 8 * 16
+_PARAM_FLOATS = 72 + 8 * 16
 
 _PARAMS = """
 struct MorphParams {
@@ -34,9 +34,10 @@ struct MorphParams {
   vec4 eye;            /* xyz, w: least weight share that shows a point */
   vec4 box_lo;         /* xyz: scene box, w: seed grid cells per axis */
   vec4 box_hi;         /* xyz, w: ray map size */
-  vec4 info;           /* x: bounces of the layer, y: heaviest corner, z: vertex count, w: last reflector */
+  vec4 info;           /* x: bounces of the layer, y: unused, z: vertex count, w: last reflector */
   vec4 fine_lo;        /* xyz: the fine seed grid's box (around the reflectors), w: no distance */
   vec4 fine_hi;
+  vec4 order[2];       /* the corners, heaviest first */
   vec4 camera[32];     /* per corner: (forward, x0), (right, x1), (up, y0), (origin, y1) of its ray map */
 };
 """
@@ -60,11 +61,14 @@ Patch patch_at(sampler2DArray tex, int c, vec2 p)
   vec4 S = s00 + (s10 - s00) * f.x + (s01 - s00) * f.y + sd * f.x * f.y;
   vec4 R = r00 + (r10 - r00) * f.x + (r01 - r00) * f.y + rd * f.x * f.y;
   pt.S = S.xyz; pt.before = S.w;
-  pt.R = R.xyz; pt.len = R.w;
+  pt.R = R.xyz;
+  /* R.w holds the segment length, as -1 - length where the cell starting at the texel is not valid */
+  vec4 l = vec4(r00.w, r10.w, r01.w, r11.w);
+  l = max(l, -1.0 - l);
+  pt.len = l.x + (l.y - l.x) * f.x + (l.z - l.x) * f.y + (l.w - l.y - l.z + l.x) * f.x * f.y;
   pt.Su = (s10 - s00).xyz + sd.xyz * f.y; pt.Sv = (s01 - s00).xyz + sd.xyz * f.x;
   pt.Ru = (r10 - r00).xyz + rd.xyz * f.y; pt.Rv = (r01 - r00).xyz + rd.xyz * f.x;
-  pt.ok = min(min(s00.w, s10.w), min(s01.w, s11.w)) >= 0.0
-          && all(greaterThanEqual(f, vec2(-1e-4))) && all(lessThanEqual(f, vec2(1.0 + 1e-4)));
+  pt.ok = r00.w >= 0.0 && all(greaterThanEqual(f, vec2(-1e-4))) && all(lessThanEqual(f, vec2(1.0 + 1e-4)));
   return pt;
 }
 
@@ -103,6 +107,12 @@ vec2 map_coords(int c, vec3 a)
   float z = max(dot(d, f.xyz), 1e-12);
   float W = P.box_hi.w;
   return vec2((dot(d, u.xyz) / z - u.w) / ((o.w - u.w) / W) - 0.5, (dot(d, r.xyz) / z - f.w) / ((r.w - f.w) / W) - 0.5);
+}
+
+/* The angle between neighbouring rays of corner c's map (morph.pixel_angle). */
+float pixel_angle(int c)
+{
+  return max(P.camera[4 * c + 1].w - P.camera[4 * c].w, P.camera[4 * c + 3].w - P.camera[4 * c + 2].w) / P.box_hi.w;
 }
 
 struct Corner { bool ok; vec3 A; float after; vec2 pixel; mat3 J; vec3 grad; };
@@ -224,42 +234,36 @@ void main()
   vec4 a0 = texelFetch(attr0, at, 0), a1 = texelFetch(attr1, at, 0);
   float owner = texelFetch(attr2, at, 0).x;
   vec3 x = (model * vec4(a0.xyz, 1.0)).xyz;
-  float wsum = 0.0, after = 0.0, after_step = 0.0, total = 0.0;
-  vec3 A = vec3(0.0), step = vec3(0.0);
-  vec2 pixel = vec2(-1.0e9);
-  int heaviest = int(P.info.y);
+  float total = 0.0;
+  Image first = no_image(), second = no_image();
   bool have_previous = false;
   vec3 previous = vec3(0.0);
-  for (int c = 0; c < 8; c++) {
+  float tolerance = AGREE * pixel_angle(int(P.order[0].x));
+  for (int k = 0; k < 8; k++) {
+    int c = int(P.order[k / 4][k % 4]);
     float w = P.corner_eye[c].w;
     total += w;
     if (w <= 0.0 || P.has_layer[c / 4][c % 4] < 0.5) {
       continue;
     }
-    Corner k = project_at(c, x, have_previous, previous, owner);
-    if (!k.ok) {
+    Corner q = project_at(c, x, have_previous, previous, owner);
+    if (!q.ok) {
       continue;
     }
     have_previous = true;
-    previous = k.A;
+    previous = q.A;
     vec3 off = P.eye.xyz - P.corner_eye[c].xyz;
-    wsum += w;
-    A += w * k.A;
-    after += w * k.after;
-    step += w * (k.J * off);
-    after_step += w * dot(k.grad, off);
-    if (c == heaviest) {
-      pixel = k.pixel;
-    }
+    add_corner(first, second, w, q.A, q.J * off, q.after, dot(q.grad, off), P.eye.xyz, tolerance);
   }
+  vec3 A;
+  float after;
   vec4 result = vec4(0.0);
-  if (wsum >= P.eye.w * total && wsum > 0.0) {
-    float half_step = wsum >= total * 0.999999 ? 0.5 : 1.0;
-    A = (A + half_step * step) / wsum;
-    after = (after + half_step * after_step) / wsum;
+  vec2 pixel = vec2(-1.0e9);
+  if (blended(first, second, total, P.eye.w, A, after)) {
     vec3 to = A - P.eye.xyz;
     float dist = length(to);
     result = vec4(P.eye.xyz + to * ((dist + after) / dist), 1.0);
+    pixel = map_coords(int(P.order[0].x), A);
   }
   imageStore(morphed, at, result);
   imageStore(pixels, at, vec4(pixel, a0.w, a1.w));  /* with the UV, for the draw */
@@ -287,7 +291,8 @@ def morph_shader():
     for name, value in (("WIDTH", WIDTH), ("ITERATIONS", projection.ITERATIONS), ("TRUST", float(projection.TRUST_PIXELS)),
                         ("CONVERGED", projection.CONVERGED_PIXELS), ("RESIDUAL", projection.RESIDUAL_PIXELS)):
         info.define(name, str(value))
-    info.compute_source(_NEWTON + _COMPUTE)
+    info.define("AGREE", str(morph.AGREE_PIXELS))
+    info.compute_source(_NEWTON + shaders.BLEND_CORNERS + _COMPUTE)
     return gpu.shader.create_from_info(info)
 
 
@@ -356,7 +361,7 @@ class GpuCell:
         self.layers = sorted({l for d in per_location.values() for l in d}, key=lambda l: (len(l), l))
         w = cache.settings.ray_map
         empty_maps = np.zeros((2, w, w, 4), np.float32)
-        empty_maps[0, ..., 3] = -1.0
+        empty_maps[1, ..., 3] = -1.0  # no valid cell
         empty_seeds = np.zeros((2,) + (SEED_GRID,) * 3 + (3, 4), np.float32)
         self.textures = {}
         self.has_layer = {}
@@ -440,10 +445,11 @@ class GpuMorph:
         params[40:44] = [*eye, morph.MIN_WEIGHT]
         params[44:48] = [*box_lo, SEED_GRID]
         params[48:52] = [*box_hi, self.cache.settings.ray_map]
-        params[52:56] = [float(len(layer)), float(np.argmax(cell.weights)), 0.0, float(layer[-1])]
+        params[52:56] = [float(len(layer)), 0.0, 0.0, float(layer[-1])]
         params[56:59], params[60:63] = self._cell.fine
         params[59] = projection.TRIVIAL_SHARE * float(np.linalg.norm(box_hi - box_lo))
-        params[64:] = self._cell.cameras[layer].ravel()
+        params[64:72] = np.argsort(-cell.weights, kind="stable")
+        params[72:] = self._cell.cameras[layer].ravel()
         return params
 
     def update(self, eye, meshes) -> list[DrawItem]:

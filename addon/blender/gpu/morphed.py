@@ -71,6 +71,9 @@ def upload_texels(texels: np.ndarray):
     return gpu.types.GPUTexture((width, rows), format="RGBA32F", data=gpu.types.Buffer("FLOAT", data.size, data.ravel()))
 
 
+_BLEND_FLOATS = 48  # shaders.reflected_blend's BlendParams
+
+
 class StaticReflections:
     """Static geometry: corner projections re-uploaded on cell change, blended per frame."""
 
@@ -89,8 +92,7 @@ class StaticReflections:
         for k, v in attrs.items():
             self._vbo.attr_fill(k, v)
         self._cell = None
-        self._layers = []  # (layer, texture, [(batch, surface)])
-        self._params = gpu.types.GPUUniformBuf(gpu.types.Buffer("FLOAT", 36, np.zeros(36, np.float32)))
+        self._layers = []  # (layer, texture, uniform buffer, agree tolerance, [(batch, surface)])
 
     def update(self, eye) -> list[DrawItem]:
         cell = self.cache.locate(eye)
@@ -99,11 +101,12 @@ class StaticReflections:
             self._cell = cell.cell
             self.cache.prefetch(self.cache.neighbours(cell))  # loaded from disk in the background
         eyes = self.cache.grid.locations()[cell.corners]
+        order = np.argsort(-cell.weights, kind="stable")
         params = np.concatenate([np.column_stack([eyes, cell.weights]).ravel(), np.asarray(eye, float), [morph.MIN_WEIGHT]])
-        self._params.update(gpu.types.Buffer("FLOAT", 36, params.astype(np.float32)))
         items = []
-        for layer, texture, batches in self._layers:
-            blend = BlendUniforms(texture, self._params)
+        for layer, texture, ubo, agree, batches in self._layers:
+            ubo.update(gpu.types.Buffer("FLOAT", _BLEND_FLOATS, np.concatenate([params, [agree, 0, 0, 0], order]).astype(np.float32)))
+            blend = BlendUniforms(texture, ubo)
             items += [DrawItem(batch, layer, surface, "blend", blend) for batch, surface in batches]
         return items
 
@@ -111,12 +114,16 @@ class StaticReflections:
         by_index = self.points.cell(cell)
         locations = self.cache.grid.locations()
         layers = sorted({p.layer for ps in by_index.values() for p in ps}, key=lambda l: (len(l), l))
+        # The blend at the cell's centre: a triangle whose vertices show different images of
+        # themselves there is torn even where no single corner sees all three.
+        centre = {p.layer: p for p in self.points.morph(locations[cell.corners].mean(axis=0))}
+        first = self.cache.location(int(cell.corners[0])).rays
         T = self.geometry.mesh.triangles
         self._layers = []
         for layer in layers:
             per_corner = []
             seen = np.zeros(len(self.geometry.mesh.positions), bool)
-            torn = np.zeros(len(T), bool)
+            torn = straddling(T, centre[layer].pixel) if layer in centre else np.zeros(len(T), bool)
             for index in cell.corners.tolist():
                 p = next((q for q in by_index[index] if q.layer == layer), None)
                 per_corner.append((locations[index], p))
@@ -127,13 +134,15 @@ class StaticReflections:
             if not keep.any():
                 continue
             texture = upload_texels(corner_texels(per_corner))
+            ubo = gpu.types.GPUUniformBuf(gpu.types.Buffer("FLOAT", _BLEND_FLOATS, np.zeros(_BLEND_FLOATS, np.float32)))
+            agree = morph.AGREE_PIXELS * morph.pixel_angle(first.cameras[layer[0]])
             batches = []
             for g, sl in self.geometry.group_slices():
                 tris = T[sl][keep[sl]]
                 if len(tris):
                     ibo = gpu.types.GPUIndexBuf(type="TRIS", seq=tris.astype(np.int32))
                     batches.append((gpu.types.GPUBatch(type="TRIS", buf=self._vbo, elem=ibo), self.geometry.surfaces[g]))
-            self._layers.append((layer, texture, batches))
+            self._layers.append((layer, texture, ubo, agree, batches))
 
 
 class MovingReflections:

@@ -53,7 +53,7 @@ class DrawItem:
 @dataclass
 class BlendUniforms:
     corners: object  # GPUTexture of corner projections
-    params: object  # GPUUniformBuf: 8 x (corner x, y, z, weight), then (eye x, y, z, least weight share)
+    params: object  # GPUUniformBuf: shaders.reflected_blend's BlendParams
 
 
 class _Target:

@@ -156,6 +156,75 @@ void main() {
     return gpu.shader.create_from_info(info)
 
 
+# morph.combine for one point and layer in GLSL, corner by corner, heaviest first: each corner's
+# answer (weight, reflection point, its eye step, the path after it and that path's step) joins
+# the image it shows (morph.agreeing: the first corner's, or the first that disagrees with it);
+# blended() gives the heavier image's reflection point and path, false under min_share of the weight.
+BLEND_CORNERS = """
+struct Image { bool led; vec3 lead; float w; vec3 A, step; float after, after_step; };
+
+Image no_image()
+{
+  Image im;
+  im.led = false;
+  im.lead = vec3(0.0);
+  im.w = 0.0;
+  im.A = vec3(0.0);
+  im.step = vec3(0.0);
+  im.after = 0.0;
+  im.after_step = 0.0;
+  return im;
+}
+
+/* Whether the corner's direction belongs to this image (the first corner offered leads it). */
+bool shows(inout Image im, vec3 dir, float tolerance)
+{
+  if (!im.led) {
+    im.led = true;
+    im.lead = dir;
+  }
+  return distance(dir, im.lead) <= tolerance;
+}
+
+void add_corner(inout Image first, inout Image second, float w, vec3 A, vec3 step, float after, float after_step,
+                vec3 eye, float tolerance)
+{
+  vec3 dir = normalize(A + step - eye);
+  bool in_first = shows(first, dir, tolerance);
+  if (!in_first && !shows(second, dir, tolerance)) {
+    return;  /* a third image */
+  }
+  Image im = in_first ? first : second;
+  im.w += w;
+  im.A += w * A;
+  im.step += w * step;
+  im.after += w * after;
+  im.after_step += w * after_step;
+  if (in_first) {
+    first = im;
+  }
+  else {
+    second = im;
+  }
+}
+
+bool blended(Image first, Image second, float total, float min_share, out vec3 A, out float after)
+{
+  Image im = second.w > first.w ? second : first;
+  A = vec3(0.0);
+  after = 0.0;
+  if (im.w < min_share * total || im.w <= 0.0) {
+    return false;
+  }
+  /* half steps where every corner counts (see morph.py) */
+  float half_step = im.w >= total * 0.999999 ? 0.5 : 1.0;
+  A = (im.A + half_step * im.step) / im.w;
+  after = (im.after + half_step * im.after_step) / im.w;
+  return true;
+}
+"""
+
+
 @lru_cache(maxsize=None)
 def reflected_blend() -> gpu.types.GPUShader:
     """Static reflected triangles: ``pos`` is the world position; the virtual point is blended
@@ -163,46 +232,40 @@ def reflected_blend() -> gpu.types.GPUShader:
     info = reflected_info("blend")
     info.sampler(FIRST_EXTRA_SAMPLER, "FLOAT_2D", "corners")
     # Per frame: corner_eye xyz = each corner's location, w = its weight; eye w = the least
-    # weight share that shows a vertex. A uniform buffer: push constants stay under 128 bytes.
-    info.typedef_source("struct BlendParams { vec4 corner_eye[8]; vec4 eye; };")
+    # weight share that shows a vertex, agree x = the angle under which corners show the same
+    # image (morph.agreeing), order = the corners heaviest first. A uniform buffer: push
+    # constants stay under 128 bytes.
+    info.typedef_source("struct BlendParams { vec4 corner_eye[8]; vec4 eye; vec4 agree; vec4 order[2]; };")
     info.uniform_buf(0, "BlendParams", "blend")
     info.define("WIDTH", str(CORNER_TEXTURE_WIDTH))
     info.define("PER_CORNER", str(TEXELS_PER_CORNER))
-    info.vertex_source("""
+    info.vertex_source(BLEND_CORNERS + """
 vec4 fetch(int texel) { return texelFetch(corners, ivec2(texel % WIDTH, texel / WIDTH), 0); }
 
 void main() {
   v_normal = nor; v_uv = uv; v_world = pos;
-  float wsum = 0.0, after = 0.0, after_step = 0.0;
-  vec3 A = vec3(0.0), step = vec3(0.0);
-  for (int c = 0; c < 8; c++) {
+  Image first = no_image(), second = no_image();
+  for (int k = 0; k < 8; k++) {
+    int c = int(blend.order[k / 4][k % 4]);
     float w = blend.corner_eye[c].w;
-    if (w <= 0.0) {
-      continue;
-    }
     int base = (gl_VertexID * 8 + c) * PER_CORNER;
     vec4 t0 = fetch(base);
-    if (t0.w < 0.0) {
-      continue;  /* not seen from this corner */
+    if (w <= 0.0 || t0.w < 0.0) {
+      continue;  /* path after = -1: not seen from this corner */
     }
     vec4 t1 = fetch(base + 1), t2 = fetch(base + 2), t3 = fetch(base + 3);
     /* J[i][k] = dA_i / deye_k, stored row by row after the path gradient. */
     mat3 J = mat3(vec3(t1.w, t2.z, t3.y), vec3(t2.x, t2.w, t3.z), vec3(t2.y, t3.x, t3.w));
     vec3 off = blend.eye.xyz - blend.corner_eye[c].xyz;
-    wsum += w;
-    A += w * t0.xyz;
-    after += w * t0.w;
-    step += w * (J * off);
-    after_step += w * dot(t1.xyz, off);
+    add_corner(first, second, w, t0.xyz, J * off, t0.w, dot(t1.xyz, off), blend.eye.xyz, blend.agree.x);
   }
-  if (wsum < blend.eye.w || wsum <= 0.0) {
+  vec3 A;
+  float after;
+  if (!blended(first, second, 1.0, blend.eye.w, A, after)) {
     v_drop = 1.0e6;
     gl_Position = vec4(0.0, 0.0, 2.0, 1.0);  /* clipped: the fragment test drops the rest */
     return;
   }
-  float half_step = wsum >= 0.999999 ? 0.5 : 1.0;
-  A = (A + half_step * step) / wsum;
-  after = (after + half_step * after_step) / wsum;
   vec3 to = A - blend.eye.xyz;
   float dist = length(to);
   vec3 virtual_point = blend.eye.xyz + to * ((dist + after) / dist);
