@@ -86,7 +86,8 @@ def combine(per_corner: list[tuple[float, LocationRays, list[Projection]]], eye,
         # Half steps cancel the blend's second-order error when every corner counts; over a
         # subset of corners the blend is lopsided and whole (first-order) steps are better.
         half = np.where(wsum >= total * (1 - 1e-9), 0.5, 1.0)
-        A_eye = np.where(shown[:, None], (_blend(w, valid, A) + half[:, None] * _blend(w, valid, step)) / safe[:, None], np.nan)
+        A_eye = (_blend(w, valid, A) + half[:, None] * _blend(w, valid, step)) / safe[:, None]
+        A_eye = np.where(shown[:, None], A_eye, np.nan)
         to_A = A_eye - eye
         dist = np.linalg.norm(to_A, axis=1)
         depth = np.where(shown, dist + (_blend(w, valid, after) + half * _blend(w, valid, after_step)) / safe, np.nan)

@@ -105,7 +105,8 @@ class StaticReflections:
         params = np.concatenate([np.column_stack([eyes, cell.weights]).ravel(), np.asarray(eye, float), [morph.MIN_WEIGHT]])
         items = []
         for layer, texture, ubo, agree, batches in self._layers:
-            ubo.update(gpu.types.Buffer("FLOAT", _BLEND_FLOATS, np.concatenate([params, [agree, 0, 0, 0], order]).astype(np.float32)))
+            values = np.concatenate([params, [agree, 0, 0, 0], order]).astype(np.float32)
+            ubo.update(gpu.types.Buffer("FLOAT", _BLEND_FLOATS, values))
             blend = BlendUniforms(texture, ubo)
             items += [DrawItem(batch, layer, surface, "blend", blend) for batch, surface in batches]
         return items
