@@ -114,7 +114,7 @@ def _one_size(n: int, dynamic: bool, folder: Path):
     for i in range(cache.grid.count):
         cache.location(i)
     load = (time.perf_counter() - t) / cache.grid.count
-    eyes = [np.array([4.7 + 0.02 * k, 0.02 * k, 0.4]) for k in range(5)]  # inside one cell
+    eyes = [np.array([4.7 + 0.02 * k, 0.0, 0.4]) for k in range(5)]  # dollying through one cell towards the next
     other = np.array([5.3, 0.0, 0.4])  # the neighbouring cell
     out = {"load": load}
     for path in ("CPU", "GPU"):

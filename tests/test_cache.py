@@ -151,3 +151,30 @@ def test_prefetch_loads_the_neighbouring_cells(tmp_path):
     fresh.prefetch(around, seen.append).result(timeout=60)
     assert sorted(p.rays.eye.tolist() for p in seen) == sorted(GRID.locations()[around].tolist())
     assert all(fresh.location(i) is p for i, p in zip(around, seen))  # kept, not read again
+
+
+def test_the_cell_ahead_of_a_moving_eye():
+    eye = np.array([2.6, -0.4, 0.1])  # cell (0, 0, 0) of the 2x3x2 grid: one cell along x and z, two along y
+    assert GRID.ahead(eye, [0.0, 0.01, 0.0]) == (0, 1, 0)
+    assert GRID.ahead(eye, [0.0, 0.01, 0.002]) == (0, 1, 0)  # reaches the y face first
+    assert GRID.ahead([2.6, 0.1, 0.1], [0.0, -0.01, 0.0]) == (0, 0, 0)
+    assert GRID.ahead(eye, [0.0, -0.01, 0.0]) is None  # leaves the grid
+    assert GRID.ahead(eye, [0.01, 0.0, 0.0]) is None  # no second cell along x
+    assert GRID.ahead(eye, [0.0, 0.0, 0.0]) is None
+
+
+def test_static_points_projected_ahead_in_the_background(tmp_path):
+    cache = _build(tmp_path / "c")
+    P = _points()
+    ahead = cache.static(P)
+    futures = ahead.prefetch([3, 4, 4])
+    assert len(futures) == 2
+    for f in futures:
+        f.result(timeout=60)
+    assert ahead.prefetch([3, 4]) == []  # done: nothing to do again
+    on_demand = cache.static(P)
+    for i in (3, 4):
+        assert ahead.at(i) is ahead.at(i)  # kept
+        for p, q in zip(ahead.at(i), on_demand.at(i)):
+            assert np.array_equal(p.valid, q.valid)
+            assert np.allclose(p.reflection_point[p.valid], q.reflection_point[q.valid], atol=1e-6)

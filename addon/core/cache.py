@@ -6,7 +6,7 @@ import os
 import threading
 from collections import OrderedDict
 from dataclasses import fields
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -106,9 +106,6 @@ class Cache:
     def prefetch(self, indices, then=None):
         """Load locations in a background thread (and run ``then(projector)`` on each), so
         that the next cell the eye enters is ready; returns the future of the whole batch."""
-        global _PREFETCH
-        if _PREFETCH is None:
-            _PREFETCH = ThreadPoolExecutor(max_workers=1, thread_name_prefix="reflmorph-prefetch")
 
         def work():
             for i in indices:
@@ -116,7 +113,7 @@ class Cache:
                 if then is not None:
                     then(projector)
 
-        return _PREFETCH.submit(work)
+        return _background(work)
 
     def neighbours(self, cell: CellLocation) -> list[int]:
         """Locations of the cells around ``cell`` that are not its own corners."""
@@ -173,26 +170,47 @@ class StaticPoints:
         self.capacity = capacity
         self._done: OrderedDict[int, list[Projection]] = OrderedDict()
         self._known: dict[tuple, np.ndarray] = {}
+        self._pending: dict[int, Future] = {}
+        self._lock = threading.Lock()
 
     def at(self, index: int) -> list[Projection]:
-        """Projections at one location, computed on first use."""
+        """Projections at one location, computed on first use (or waited for, when prefetched)."""
         index = int(index)
-        hit = self._done.get(index)
-        if hit is not None:
-            self._done.move_to_end(index)
-            return hit
+        with self._lock:
+            hit = self._done.get(index)
+            if hit is not None:
+                self._done.move_to_end(index)
+                return hit
+            pending = self._pending.get(index)
+        return pending.result() if pending is not None else self._compute(index)
+
+    def prefetch(self, indices) -> list[Future]:
+        """Compute projections at ``indices`` in the background (the corners of the cell the
+        eye is heading into), so that entering it costs no projection."""
+        futures = []
+        with self._lock:
+            for i in dict.fromkeys(int(i) for i in indices):
+                if i not in self._done and i not in self._pending:
+                    self._pending[i] = _background(self._compute, i)
+                futures.append(self._pending.get(i))
+        return [f for f in futures if f is not None]
+
+    def _compute(self, index: int) -> list[Projection]:
         projector = self.cache.location(index)
-        known = self._known
+        with self._lock:  # a snapshot of the keys; the arrays may gain answers meanwhile (guesses only)
+            known = dict(self._known)
 
         def chunk(sel):
             guesses = {l: g[sel] for l, g in morph.guesses_from(known, projector).items()} if known else None
             return projector.project(self.points[sel], guesses, None if self.owner is None else self.owner[sel])
 
         projections = _in_parallel(chunk, np.arange(len(self.points)))
-        morph.remember(self._known, projections)
-        self._done[index] = projections
-        while len(self._done) > self.capacity:
-            self._done.popitem(last=False)
+        with self._lock:
+            morph.remember(self._known, projections)
+            self._done[index] = projections
+            self._pending.pop(index, None)
+            while len(self._done) > self.capacity:
+                self._done.popitem(last=False)
         return projections
 
     def corners(self, eye) -> list[tuple[float, int, list[Projection]]]:
@@ -214,6 +232,14 @@ class StaticPoints:
 _PARALLEL_MIN = 20_000
 _POOL: ThreadPoolExecutor | None = None
 _PREFETCH: ThreadPoolExecutor | None = None
+
+
+def _background(fn, *args) -> Future:
+    """Run ``fn(*args)`` on the one background thread (loading and projecting ahead of the eye)."""
+    global _PREFETCH
+    if _PREFETCH is None:
+        _PREFETCH = ThreadPoolExecutor(max_workers=1, thread_name_prefix="reflmorph-prefetch")
+    return _PREFETCH.submit(fn, *args)
 
 
 def _in_parallel(fn, items: np.ndarray):

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass
 
 import numpy as np
@@ -91,9 +93,37 @@ class Grid:
         f = np.clip(f, 0, n - 1)
         cell = np.minimum(np.floor(f), np.maximum(n - 2, 0)).astype(np.int64)
         frac = f - cell
-        ijk = np.minimum(cell + CORNER_OFFSETS, n - 1)
         w = np.prod(np.where(CORNER_OFFSETS == 1, frac, 1 - frac), axis=1)
-        return CellLocation(tuple(int(c) for c in cell), self.index(ijk), w, inside)
+        return CellLocation(tuple(int(c) for c in cell), self.corners(cell), w, inside)
+
+    def corners(self, cell) -> np.ndarray:
+        """(8,) location indices of a cell's corners, CORNER_OFFSETS order."""
+        return self.index(np.minimum(np.asarray(cell) + CORNER_OFFSETS, np.asarray(self.shape) - 1))
+
+    def ahead(self, eye, velocity) -> tuple[int, int, int] | None:
+        """The cell an eye moving along ``velocity`` enters next: across the face of its own
+        cell it reaches first (None when it stands still, is outside or leaves the grid). In
+        plain floats: it runs every frame."""
+        cell, reach, axis = [], math.inf, -1
+        for k in range(3):
+            n, lo, hi = self.shape[k], float(self.lo[k]), float(self.hi[k])
+            e, v = float(eye[k]), float(velocity[k])
+            if n < 2:
+                cell.append(0)
+                continue
+            size = (hi - lo) / (n - 1)
+            if not lo <= e <= hi:
+                return None
+            c = min(int((e - lo) / size), n - 2)
+            cell.append(c)
+            if v != 0.0:
+                t = (lo + (c + (v > 0)) * size - e) / v
+                if t < reach:
+                    reach, axis = t, k
+        if axis < 0:
+            return None
+        cell[axis] += 1 if velocity[axis] > 0 else -1
+        return tuple(cell) if 0 <= cell[axis] <= self.shape[axis] - 2 else None
 
     def to_json(self) -> dict:
         return {"lo": self.lo.tolist(), "hi": self.hi.tolist(), "shape": list(self.shape)}

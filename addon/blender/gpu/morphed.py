@@ -92,14 +92,24 @@ class StaticReflections:
         for k, v in attrs.items():
             self._vbo.attr_fill(k, v)
         self._cell = None
+        self._last_eye = None
+        self._ahead = None  # the cell ahead of the eye, once its corners are asked for
         self._layers = []  # (layer, texture, uniform buffer, agree tolerance, [(batch, surface)])
 
     def update(self, eye) -> list[DrawItem]:
+        eye = np.asarray(eye, np.float64)
         cell = self.cache.locate(eye)
         if cell.cell != self._cell:
             self._rebuild(cell)
             self._cell = cell.cell
             self.cache.prefetch(self.cache.neighbours(cell))  # loaded from disk in the background
+        if self._last_eye is not None:
+            # The corners of the cell the eye heads into, projected in the background.
+            ahead = self.cache.grid.ahead(eye, eye - self._last_eye)
+            if ahead is not None and ahead != self._ahead:
+                self.points.prefetch(self.cache.grid.corners(ahead))
+            self._ahead = ahead
+        self._last_eye = eye
         eyes = self.cache.grid.locations()[cell.corners]
         order = np.argsort(-cell.weights, kind="stable")
         params = np.concatenate([np.column_stack([eyes, cell.weights]).ravel(), np.asarray(eye, float), [morph.MIN_WEIGHT]])
