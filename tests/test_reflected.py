@@ -67,6 +67,9 @@ def test_straddling_triangles():
     assert straddling(T, pix).tolist() == [False, True]
     pix[3] = np.nan
     assert straddling(T, pix).tolist() == [False, False]
+    pix[1] = [200, 10]  # an unknown vertex is skipped, the other two still compared
+    assert straddling(T, pix).tolist() == [True, True]
+    assert straddling(T[:0], pix).tolist() == []
 
 
 def test_labels_follow_their_triangles():

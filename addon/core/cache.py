@@ -174,7 +174,8 @@ class StaticPoints:
         self._lock = threading.Lock()
 
     def at(self, index: int) -> list[Projection]:
-        """Projections at one location, computed on first use (or waited for, when prefetched)."""
+        """Projections at one location, computed on first use (or waited for, when the
+        background is already computing them)."""
         index = int(index)
         with self._lock:
             hit = self._done.get(index)
@@ -182,7 +183,11 @@ class StaticPoints:
                 self._done.move_to_end(index)
                 return hit
             pending = self._pending.get(index)
-        return pending.result() if pending is not None else self._compute(index)
+            # A prefetch still queued (behind loads of other cells) is done here and now instead.
+            if pending is not None and pending.cancel():
+                del self._pending[index]
+                pending = None
+        return pending.result() if pending is not None else self._compute(index, parallel=True)
 
     def prefetch(self, indices) -> list[Future]:
         """Compute projections at ``indices`` in the background (the corners of the cell the
@@ -191,27 +196,33 @@ class StaticPoints:
         with self._lock:
             for i in dict.fromkeys(int(i) for i in indices):
                 if i not in self._done and i not in self._pending:
-                    self._pending[i] = _background(self._compute, i)
+                    self._pending[i] = _background(self._compute, i, False)
                 futures.append(self._pending.get(i))
         return [f for f in futures if f is not None]
 
-    def _compute(self, index: int) -> list[Projection]:
-        projector = self.cache.location(index)
-        with self._lock:  # a snapshot of the keys; the arrays may gain answers meanwhile (guesses only)
-            known = dict(self._known)
+    def _compute(self, index: int, parallel: bool) -> list[Projection]:
+        """``parallel``: over the worker threads (on demand) or on the calling one (in the
+        background, leaving the workers to the frame)."""
+        try:
+            projector = self.cache.location(index)
+            with self._lock:
+                known = {layer: A.copy() for layer, A in self._known.items()}
 
-        def chunk(sel):
-            guesses = {l: g[sel] for l, g in morph.guesses_from(known, projector).items()} if known else None
-            return projector.project(self.points[sel], guesses, None if self.owner is None else self.owner[sel])
+            def chunk(sel):
+                guesses = {l: g[sel] for l, g in morph.guesses_from(known, projector).items()} if known else None
+                return projector.project(self.points[sel], guesses, None if self.owner is None else self.owner[sel])
 
-        projections = _in_parallel(chunk, np.arange(len(self.points)))
-        with self._lock:
-            morph.remember(self._known, projections)
-            self._done[index] = projections
-            self._pending.pop(index, None)
-            while len(self._done) > self.capacity:
-                self._done.popitem(last=False)
-        return projections
+            everything = np.arange(len(self.points))
+            projections = _in_parallel(chunk, everything) if parallel else chunk(everything)
+            with self._lock:
+                morph.remember(self._known, projections)
+                self._done[index] = projections
+                while len(self._done) > self.capacity:
+                    self._done.popitem(last=False)
+            return projections
+        finally:
+            with self._lock:  # a failure is not kept: the next use tries again and reports it
+                self._pending.pop(index, None)
 
     def corners(self, eye) -> list[tuple[float, int, list[Projection]]]:
         """(weight, location index, projections) of the eye's cell corners."""

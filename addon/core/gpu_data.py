@@ -62,7 +62,8 @@ def gpu_layers(projector: LocationProjector, fine, grid: int = SEED_GRID) -> lis
         n = table.size - 1
         cell_valid = np.zeros(tex.shape[:2], bool)
         cell_valid[:n, :n] = table.valid[l * n * n:(l + 1) * n * n].reshape(n, n)
-        length = np.where(cell_valid, tex[..., 7], -1.0 - tex[..., 7])
+        length = np.maximum(tex[..., 7], 0.0)  # the halo's extrapolated lengths may dip below 0
+        length = np.where(cell_valid, length, -1.0 - length)
         maps = np.stack([np.concatenate([tex[..., 0:3], tex[..., 6:7]], -1),
                          np.concatenate([tex[..., 3:6], length[..., None]], -1)]).astype(np.float32)
         seeds = np.zeros((len(centres), 3, 4), np.float32)

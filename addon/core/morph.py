@@ -85,7 +85,7 @@ def combine(per_corner: list[tuple[float, LocationRays, list[Projection]]], eye,
         safe = np.where(wsum > 0, wsum, 1.0)
         # Half steps cancel the blend's second-order error when every corner counts; over a
         # subset of corners the blend is lopsided and whole (first-order) steps are better.
-        half = np.where(wsum >= total * (1 - 1e-9), 0.5, 1.0)
+        half = np.where(wsum >= total * (1 - 1e-6), 0.5, 1.0)  # 1e-6 as the shaders (float32)
         A_eye = (_blend(w, valid, A) + half[:, None] * _blend(w, valid, step)) / safe[:, None]
         A_eye = np.where(shown[:, None], A_eye, np.nan)
         to_A = A_eye - eye

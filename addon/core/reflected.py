@@ -144,5 +144,5 @@ def straddling(triangles: np.ndarray, pixel: np.ndarray | None, max_pixels: floa
     if pixel is None:
         return np.zeros(len(triangles), bool)
     q = pixel[triangles]  # (m, 3, 2)
-    span = np.fmax.reduce(np.abs(q - q[:, [1, 2, 0]]).reshape(len(q), -1), axis=1, initial=0.0)
+    span = np.fmax.reduce(np.abs(q - q[:, [1, 2, 0]]).reshape(len(q), 6), axis=1, initial=0.0)
     return span > max_pixels

@@ -243,7 +243,7 @@ void main()
     int c = int(P.order[k / 4][k % 4]);
     float w = P.corner_eye[c].w;
     total += w;
-    if (w <= 0.0 || P.has_layer[c / 4][c % 4] < 0.5) {
+    if (w <= 1e-12 || P.has_layer[c / 4][c % 4] < 0.5) {  /* as cache._corners */
       continue;
     }
     Corner q = project_at(c, x, have_previous, previous, owner);
@@ -317,7 +317,8 @@ void main() {
   vec4 m0 = at(morphed, v.x), m1 = at(morphed, v.y), m2 = at(morphed, v.z);
   vec2 p0 = at(pixels, v.x).xy, p1 = at(pixels, v.y).xy, p2 = at(pixels, v.z).xy;
   bool known = min(min(p0.x, p1.x), p2.x) > -1.0e8;
-  float span = max(max(length(p0 - p1), length(p1 - p2)), length(p2 - p0));
+  vec2 d01 = abs(p0 - p1), d12 = abs(p1 - p2), d20 = abs(p2 - p0);  /* as reflected.straddling */
+  float span = max(max(max(d01.x, d01.y), max(d12.x, d12.y)), max(d20.x, d20.y));
   if (min(min(m0.w, m1.w), m2.w) < 0.5 || (known && span > STRADDLE) || slot > 1.0e30) {
     v_drop = 1.0e6;
     gl_Position = vec4(2.0, 2.0, 2.0, 1.0);

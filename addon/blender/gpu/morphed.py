@@ -94,7 +94,7 @@ class StaticReflections:
         self._cell = None
         self._last_eye = None
         self._ahead = None  # the cell ahead of the eye, once its corners are asked for
-        self._layers = []  # (layer, texture, uniform buffer, agree tolerance, [(batch, surface)])
+        self._layers = []  # (layer, texture, uniform buffer, [(batch, surface)])
 
     def update(self, eye) -> list[DrawItem]:
         eye = np.asarray(eye, np.float64)
@@ -114,7 +114,9 @@ class StaticReflections:
         order = np.argsort(-cell.weights, kind="stable")
         params = np.concatenate([np.column_stack([eyes, cell.weights]).ravel(), np.asarray(eye, float), [morph.MIN_WEIGHT]])
         items = []
-        for layer, texture, ubo, agree, batches in self._layers:
+        cameras = self.cache.location(int(cell.corners[order[0]])).rays.cameras  # the heaviest corner's, as morph.combine
+        for layer, texture, ubo, batches in self._layers:
+            agree = morph.AGREE_PIXELS * morph.pixel_angle(cameras[layer[0]])
             values = np.concatenate([params, [agree, 0, 0, 0], order]).astype(np.float32)
             ubo.update(gpu.types.Buffer("FLOAT", _BLEND_FLOATS, values))
             blend = BlendUniforms(texture, ubo)
@@ -128,7 +130,6 @@ class StaticReflections:
         # The blend at the cell's centre: a triangle whose vertices show different images of
         # themselves there is torn even where no single corner sees all three.
         centre = {p.layer: p for p in self.points.morph(locations[cell.corners].mean(axis=0))}
-        first = self.cache.location(int(cell.corners[0])).rays
         T = self.geometry.mesh.triangles
         self._layers = []
         for layer in layers:
@@ -146,14 +147,13 @@ class StaticReflections:
                 continue
             texture = upload_texels(corner_texels(per_corner))
             ubo = gpu.types.GPUUniformBuf(gpu.types.Buffer("FLOAT", _BLEND_FLOATS, np.zeros(_BLEND_FLOATS, np.float32)))
-            agree = morph.AGREE_PIXELS * morph.pixel_angle(first.cameras[layer[0]])
             batches = []
             for g, sl in self.geometry.group_slices():
                 tris = T[sl][keep[sl]]
                 if len(tris):
                     ibo = gpu.types.GPUIndexBuf(type="TRIS", seq=tris.astype(np.int32))
                     batches.append((gpu.types.GPUBatch(type="TRIS", buf=self._vbo, elem=ibo), self.geometry.surfaces[g]))
-            self._layers.append((layer, texture, ubo, agree, batches))
+            self._layers.append((layer, texture, ubo, batches))
 
 
 class MovingReflections:

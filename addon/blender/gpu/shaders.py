@@ -250,8 +250,8 @@ void main() {
     float w = blend.corner_eye[c].w;
     int base = (gl_VertexID * 8 + c) * PER_CORNER;
     vec4 t0 = fetch(base);
-    if (w <= 0.0 || t0.w < 0.0) {
-      continue;  /* path after = -1: not seen from this corner */
+    if (w <= 1e-12 || t0.w < 0.0) {
+      continue;  /* path after = -1: not seen from this corner; weights as cache._corners */
     }
     vec4 t1 = fetch(base + 1), t2 = fetch(base + 2), t3 = fetch(base + 3);
     /* J[i][k] = dA_i / deye_k, stored row by row after the path gradient. */
