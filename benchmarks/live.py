@@ -123,6 +123,8 @@ def _one_size(n: int, dynamic: bool, folder: Path):
         setup = time.perf_counter() - t
         frame = _Frame(bpy, view)
         first = frame(eyes[0])[1]
+        frame(eyes[1])  # moving: what lies ahead is prepared in the background
+        cache.prefetch([]).result()  # the one background thread is idle once this empty batch ran
         cpu, total = _frames(frame, eyes[1:])
         # Our own per-frame work, without drawing: uniforms (and, GPU path, the dispatch).
         own = np.median([_timed(lambda: view.items(e, frame.objects)) for e in eyes[1:]])
@@ -223,7 +225,7 @@ def run():
                     if path == "GPU":
                         row("GPU path: the same, compute shader not run (a real GPU's CPU cost)",
                             p["uniforms"] * 1000, "ms")
-                    row(f"{path} path: cell change frame", p["change"] * 1000, "ms")
+                    row(f"{path} path: cell change frame, the cell prepared while the eye approached", p["change"] * 1000, "ms")
                     row(f"{path} path: first frame after setup ({p['setup']:.2f} s setup)", p["first"] * 1000, "ms")
                 row("GPU path speed-up over CPU path, per frame", r["CPU"]["total"] / r["GPU"]["total"], "x")
                 row("cache load per location", r["load"] * 1000, "ms")

@@ -100,3 +100,34 @@ def test_mirror_seen_in_a_mirror(tmp_path):
     assert (second == 0).sum() > 30
     overlap = (ours & exact).sum() / (ours | exact).sum()
     assert overlap >= 0.75
+
+
+def test_cell_planned_ahead_draws_as_one_planned_on_entry(tmp_path):
+    """CPU path: a cell prepared in the background while the camera dollies towards it draws
+    the same image as a view that prepares it on entry."""
+    bpy = bpy_ready()
+    mirror = add_sphere(bpy, "Mirror", (0, 0, 0), 1.0, (0.9, 0.9, 0.9, 1), 128, 64)
+    mirror.reflmorph.reflector = True
+    add_sphere(bpy, "Ball", *BALL, (1, 0, 0, 1), 48, 24)
+    camera = add_camera(bpy, (4.7, 0.0, 0.4), (0, 0, 0))
+    add_volume(bpy, (5.0, 0.0, 0.4), 0.25, (3, 2, 2)).scale = (0.5, 0.25, 0.25)  # two cells along x
+    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "dolly.blend"))
+    assert bpy.ops.reflmorph.build_cache() == {"FINISHED"}
+    from addon.blender import scene as scn
+    from addon.blender.render import render_camera
+    from addon.blender.view import ReflectionView
+
+    cache = scn.open_current_cache(bpy.context)
+    dolly = ReflectionView(bpy.context, cache, path="CPU")
+    for x in (4.7, 4.75, 4.8):
+        camera.location.x = x
+        bpy.context.view_layer.update()
+        render_camera(bpy.context, cache, size=(128, 128), view=dolly)
+    assert len(dolly.static._planned) == 1  # the next cell along x
+    cache.prefetch([]).result()  # the background thread is idle once this empty batch ran
+    camera.location.x = 5.3
+    bpy.context.view_layer.update()
+    planned = render_camera(bpy.context, cache, size=(256, 256), view=dolly)
+    fresh = render_camera(bpy.context, cache, size=(256, 256), view=ReflectionView(bpy.context, cache, path="CPU"))
+    assert red(planned.colour).sum() > 50  # the ball's reflection
+    assert (np.abs(planned.colour - fresh.colour).max(axis=2) > 1e-3).mean() < 1e-3

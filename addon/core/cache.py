@@ -115,6 +115,10 @@ class Cache:
 
         return _background(work)
 
+    def background(self, fn, *args) -> Future:
+        """Run ``fn(*args)`` on the background thread, after what was queued there before."""
+        return _background(fn, *args)
+
     def neighbours(self, cell: CellLocation) -> list[int]:
         """Locations of the cells around ``cell`` that are not its own corners."""
         n = np.asarray(self.grid.shape)
@@ -227,11 +231,6 @@ class StaticPoints:
     def corners(self, eye) -> list[tuple[float, int, list[Projection]]]:
         """(weight, location index, projections) of the eye's cell corners."""
         return [(w, i, self.at(i)) for i, w in _corners(self.cache.locate(eye))]
-
-    def cell(self, cell: CellLocation) -> dict[int, list[Projection]]:
-        """Projections at all of a cell's corners, whatever the eye's weights (the GPU blends
-        them as the eye moves inside the cell)."""
-        return {i: self.at(i) for i in dict.fromkeys(cell.corners.tolist())}
 
     def morph(self, eye, min_weight: float = morph.MIN_WEIGHT) -> list[Projection]:
         per_corner = [(w, self.cache.location(i).rays, p) for w, i, p in self.corners(eye)]

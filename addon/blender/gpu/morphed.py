@@ -7,6 +7,7 @@ blends. Moving objects are morphed on the CPU every frame and uploaded as virtua
 
 from __future__ import annotations
 
+from concurrent.futures import Future
 from dataclasses import dataclass
 
 import gpu
@@ -72,6 +73,7 @@ def upload_texels(texels: np.ndarray):
 
 
 _BLEND_FLOATS = 48  # shaders.reflected_blend's BlendParams
+_PLANS_KEPT = 2  # cells planned ahead of the eye and kept (a plan holds a cell's corner texels)
 
 
 class StaticReflections:
@@ -93,7 +95,7 @@ class StaticReflections:
             self._vbo.attr_fill(k, v)
         self._cell = None
         self._last_eye = None
-        self._ahead = None  # the cell ahead of the eye, once its corners are asked for
+        self._planned: dict[tuple, Future] = {}  # cells ahead of the eye -> future of their _plan
         self._layers = []  # (layer, texture, uniform buffer, [(batch, surface)])
 
     def update(self, eye) -> list[DrawItem]:
@@ -104,11 +106,15 @@ class StaticReflections:
             self._cell = cell.cell
             self.cache.prefetch(self.cache.neighbours(cell))  # loaded from disk in the background
         if self._last_eye is not None:
-            # The corners of the cell the eye heads into, projected in the background.
+            # The cell the eye heads into: its corners projected and its triangles sorted out in
+            # the background, so that entering it costs only the upload.
             ahead = self.cache.grid.ahead(eye, eye - self._last_eye)
-            if ahead is not None and ahead != self._ahead:
-                self.points.prefetch(self.cache.grid.corners(ahead))
-            self._ahead = ahead
+            if ahead is not None and ahead not in self._planned:
+                corners = self.cache.grid.corners(ahead)
+                self.points.prefetch(corners)
+                self._planned[ahead] = self.cache.background(self._plan, corners)
+                while len(self._planned) > _PLANS_KEPT:
+                    self._planned.pop(next(iter(self._planned))).cancel()
         self._last_eye = eye
         eyes = self.cache.grid.locations()[cell.corners]
         order = np.argsort(-cell.weights, kind="stable")
@@ -124,28 +130,15 @@ class StaticReflections:
         return items
 
     def _rebuild(self, cell):
-        by_index = self.points.cell(cell)
-        locations = self.cache.grid.locations()
-        layers = sorted({p.layer for ps in by_index.values() for p in ps}, key=lambda l: (len(l), l))
-        # The blend at the cell's centre: a triangle whose vertices show different images of
-        # themselves there is torn even where no single corner sees all three.
-        centre = {p.layer: p for p in self.points.morph(locations[cell.corners].mean(axis=0))}
+        future = self._planned.pop(cell.cell, None)
+        if future is not None and not future.cancel():
+            plan = future.result()  # planned ahead (or being planned now)
+        else:
+            plan = self._plan(cell.corners)
         T = self.geometry.mesh.triangles
         self._layers = []
-        for layer in layers:
-            per_corner = []
-            seen = np.zeros(len(self.geometry.mesh.positions), bool)
-            torn = straddling(T, centre[layer].pixel) if layer in centre else np.zeros(len(T), bool)
-            for index in cell.corners.tolist():
-                p = next((q for q in by_index[index] if q.layer == layer), None)
-                per_corner.append((locations[index], p))
-                if p is not None:
-                    seen |= p.valid
-                    torn |= straddling(T, np.where(p.valid[:, None], p.pixel, np.nan))
-            keep = seen[T].all(axis=1) & ~torn
-            if not keep.any():
-                continue
-            texture = upload_texels(corner_texels(per_corner))
+        for layer, texels, keep in plan:
+            texture = upload_texels(texels)
             ubo = gpu.types.GPUUniformBuf(gpu.types.Buffer("FLOAT", _BLEND_FLOATS, np.zeros(_BLEND_FLOATS, np.float32)))
             batches = []
             for g, sl in self.geometry.group_slices():
@@ -154,6 +147,32 @@ class StaticReflections:
                     ibo = gpu.types.GPUIndexBuf(type="TRIS", seq=tris.astype(np.int32))
                     batches.append((gpu.types.GPUBatch(type="TRIS", buf=self._vbo, elem=ibo), self.geometry.surfaces[g]))
             self._layers.append((layer, texture, ubo, batches))
+
+    def _plan(self, corners) -> list[tuple]:
+        """What a cell draws, per layer: (corner texels, triangles kept). numpy only, so that
+        it can run in the background."""
+        by_index = {i: self.points.at(i) for i in dict.fromkeys(corners.tolist())}
+        locations = self.cache.grid.locations()
+        layers = sorted({p.layer for ps in by_index.values() for p in ps}, key=lambda l: (len(l), l))
+        # The blend at the cell's centre: a triangle whose vertices show different images of
+        # themselves there is torn even where no single corner sees all three.
+        centre = {p.layer: p for p in self.points.morph(locations[corners].mean(axis=0))}
+        T = self.geometry.mesh.triangles
+        plan = []
+        for layer in layers:
+            per_corner = []
+            seen = np.zeros(len(self.geometry.mesh.positions), bool)
+            torn = straddling(T, centre[layer].pixel) if layer in centre else np.zeros(len(T), bool)
+            for index in corners.tolist():
+                p = next((q for q in by_index[index] if q.layer == layer), None)
+                per_corner.append((locations[index], p))
+                if p is not None:
+                    seen |= p.valid
+                    torn |= straddling(T, np.where(p.valid[:, None], p.pixel, np.nan))
+            keep = seen[T].all(axis=1) & ~torn
+            if keep.any():
+                plan.append((layer, corner_texels(per_corner), keep))
+        return plan
 
 
 class MovingReflections:
