@@ -124,7 +124,7 @@ def _one_size(n: int, dynamic: bool, folder: Path):
         frame = _Frame(bpy, view)
         first = frame(eyes[0])[1]
         frame(eyes[1])  # moving: what lies ahead is prepared in the background
-        cache.prefetch([]).result()  # the one background thread is idle once this empty batch ran
+        cache.wait_background()
         cpu, total = _frames(frame, eyes[1:])
         # Our own per-frame work, without drawing: uniforms (and, GPU path, the dispatch).
         own = np.median([_timed(lambda: view.items(e, frame.objects)) for e in eyes[1:]])

@@ -27,7 +27,6 @@ def results(tmp_path_factory):
     from addon.blender.gpu import shaders
     from addon.blender.render import render_camera
     from addon.blender.view import ReflectionView
-    from addon.core.compare import mirror_error
     from addon.blender.groundtruth import render_positions
 
     out = {}
@@ -42,11 +41,9 @@ def results(tmp_path_factory):
         for frame in frames:
             context.scene.frame_set(frame)
             truth = render_positions(context.scene, size=SIZE, reflections=context.scene.reflmorph.bounces)
-            judged = truth.mirror & (truth.object_index >= 0)
             for kind in ("morph", "envmap"):
                 f = render_camera(context, cache, size=SIZE, view=view, mode=shaders.POSITION, reflections=kind)
-                out[name, frame, kind] = mirror_error(truth.position, judged, f.colour[..., :3], f.colour[..., 3] > 0.5,
-                                                      sky=truth.mirror & (truth.object_index < 0))
+                out[name, frame, kind] = truth.error_of(f.colour)
     return out
 
 

@@ -45,7 +45,7 @@ def main(out: Path = ROOT / "out") -> int:
     from addon.cli import progress_line
     from addon.core import build_cache
     from addon.core.png import write_png
-    from addon.core.compare import heat_map, mirror_error
+    from addon.core.compare import heat_map
     from addon.blender.groundtruth import render_cycles, render_positions
     from validation.figure import compose, to_srgb8, write_video
     from validation.session import open_copy
@@ -72,12 +72,10 @@ def main(out: Path = ROOT / "out") -> int:
     env, t_env = _timed(lambda: render_camera(context, cache, size=SIZE, view=view, reflections="envmap"))
     cycles, t_cycles = _timed(lambda: render_cycles(scene, size=SIZE, samples=64))
     truth = render_positions(scene, size=SIZE, reflections=bounces)
-    judged = truth.mirror & (truth.object_index >= 0)
     errors = {}
     for name, kind in (("environment map", "envmap"), ("reflection morphing", "morph")):
         f = render_camera(context, cache, size=SIZE, view=view, mode=shaders.POSITION, reflections=kind)
-        errors[name] = mirror_error(truth.position, judged, f.colour[..., :3], f.colour[..., 3] > 0.5,
-                                    sky=truth.mirror & (truth.object_index < 0))
+        errors[name] = truth.error_of(f.colour)
 
     print("4/5 figure")
     e_env, e_morph = errors["environment map"], errors["reflection morphing"]
@@ -105,7 +103,7 @@ def main(out: Path = ROOT / "out") -> int:
     video = write_video(frames, out / "flythrough.mp4")
     print(f"\n    {out / 'flythrough'}/ ({len(frames)} PNG frames){' and flythrough.mp4' if video else ''}")
 
-    print(f"\nFrame {FRAME} at {SIZE[0]}x{SIZE[1]}, reflections against Cycles ({int(judged.sum()):,} mirror pixels):")
+    print(f"\nFrame {FRAME} at {SIZE[0]}x{SIZE[1]}, reflections against Cycles ({int(truth.judged.sum()):,} mirror pixels):")
     print(f"  {'method':<24} {'per frame':>12} {'within 1 px':>12} {'within 2 px':>12} {'missed':>8} {'on sky':>8}")
     print(f"  {'environment map':<24} {t_env * 1000:10.0f}ms {100 * e_env.share_within(1):11.1f}% "
           f"{100 * e_env.share_within(2):11.1f}% {100 * e_env.misses():7.1f}% {100 * e_env.spurious_share():7.1f}%")

@@ -38,6 +38,7 @@ from pathlib import Path
 import bpy
 import numpy as np
 
+from ..core.compare import MirrorError, mirror_error
 from .scene import is_reflector
 
 # Everything Cycles renders (a wider set than the add-on reflects, scene.GEOMETRY_TYPES).
@@ -55,6 +56,17 @@ class PositionFrame:
     object_index: np.ndarray  # (H, W) int: index into ``objects`` of the object seen, -1 for the background
     objects: list  # names of the diffuse objects
     surface: np.ndarray  # (H, W, 3) float32: the first hit (the mirror point on mirror pixels); NaN on background
+
+    @property
+    def judged(self) -> np.ndarray:
+        """Mirror pixels that show an object."""
+        return self.mirror & (self.object_index >= 0)
+
+    def error_of(self, colour: np.ndarray) -> MirrorError:
+        """How far a position-coded frame (H, W, 4; alpha: a point is shown) is from this truth
+        on the mirror, including what it shows where the mirror shows only the background."""
+        return mirror_error(self.position, self.judged, colour[..., :3], colour[..., 3] > 0.5,
+                            sky=self.mirror & (self.object_index < 0))
 
 
 # -- changing settings and putting them back ------------------------------------------------------

@@ -181,7 +181,7 @@ class REFLMORPH_OT_error_map(bpy.types.Operator):
                                    description="Share of the render resolution to compare at")
 
     def execute(self, context):
-        from ..core.compare import heat_map, mirror_error
+        from ..core.compare import heat_map
         from . import groundtruth, render
         from .gpu import shaders
 
@@ -198,12 +198,10 @@ class REFLMORPH_OT_error_map(bpy.types.Operator):
         size = tuple(max(16, int(v * r.resolution_percentage / 100 * self.scale)) for v in (r.resolution_x, r.resolution_y))
         truth = groundtruth.render_positions(scene, size=size, reflections=cache.settings.bounces)
         ours = render.render_camera(context, cache, size=size, mode=shaders.POSITION)
-        judged = truth.mirror & (truth.object_index >= 0)
-        if not judged.any():
+        if not truth.judged.any():
             self.report({"WARNING"}, "no mirror pixel shows an object from this camera")
             return {"CANCELLED"}
-        err = mirror_error(truth.position, judged, ours.colour[..., :3], ours.colour[..., 3] > 0.5,
-                           sky=truth.mirror & (truth.object_index < 0))
+        err = truth.error_of(ours.colour)
         show_image("Reflection Error", heat_map(err))
         self.report({"INFO"}, f"{100 * err.share_within(1):.1f}% of mirror pixels within 1 px of Cycles, "
                               f"{100 * err.misses():.1f}% missed, {100 * err.spurious_share():.1f}% of the sky shown "

@@ -119,6 +119,10 @@ class Cache:
         """Run ``fn(*args)`` on the background thread, after what was queued there before."""
         return _background(fn, *args)
 
+    def wait_background(self, timeout: float | None = None):
+        """Return once the background thread has done everything queued so far."""
+        _background(lambda: None).result(timeout)
+
     def neighbours(self, cell: CellLocation) -> list[int]:
         """Locations of the cells around ``cell`` that are not its own corners."""
         n = np.asarray(self.grid.shape)

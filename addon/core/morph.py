@@ -79,7 +79,7 @@ def combine(per_corner: list[tuple[float, LocationRays, list[Projection]]], eye,
         after_step = np.stack([np.zeros(len(p.valid)) if p.path_gradient is None else p.path_gradient @ (eye - e)
                                for _, e, p in corners])
         cam = heaviest.cameras[layer[0]]
-        valid = valid & agreeing(valid, A + step, w, eye, AGREE_PIXELS * pixel_angle(cam))
+        valid = valid & agreeing(valid, A + step, w, eye, AGREE_PIXELS * cam.pixel_angle)
         wsum = w @ valid
         shown = wsum >= min_weight * total
         safe = np.where(wsum > 0, wsum, 1.0)
@@ -104,12 +104,6 @@ def _blend(weight, valid, x):
     """Sum over corners of weight * x where valid (x: (C, N) or (C, N, 3))."""
     mask = valid.reshape(valid.shape + (1,) * (x.ndim - 2))
     return np.einsum("c,c...->...", weight, np.where(mask, x, 0.0))
-
-
-def pixel_angle(camera) -> float:
-    """The angle between neighbouring rays of a ray map (its window is in tangent units)."""
-    x0, x1, y0, y1 = camera.window
-    return float(max(x1 - x0, y1 - y0)) / camera.size
 
 
 def agreeing(valid: np.ndarray, predicted: np.ndarray, weight: np.ndarray, eye, tolerance: float) -> np.ndarray:

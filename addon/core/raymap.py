@@ -61,6 +61,11 @@ class RayMapCamera:
         x0, x1, y0, y1 = self.window
         return (x1 - x0) / self.size, (y1 - y0) / self.size
 
+    @property
+    def pixel_angle(self) -> float:
+        """The angle between neighbouring rays (the window is in tangent units)."""
+        return float(max(self._scale()))
+
     def directions(self) -> np.ndarray:
         """Unit ray directions of every pixel, ``(size, size, 3)`` float64."""
         sx, sy = self._scale()

@@ -109,7 +109,7 @@ vec2 map_coords(int c, vec3 a)
   return vec2((dot(d, u.xyz) / z - u.w) / ((o.w - u.w) / W) - 0.5, (dot(d, r.xyz) / z - f.w) / ((r.w - f.w) / W) - 0.5);
 }
 
-/* The angle between neighbouring rays of corner c's map (morph.pixel_angle). */
+/* The angle between neighbouring rays of corner c's map (RayMapCamera.pixel_angle). */
 float pixel_angle(int c)
 {
   return max(P.camera[4 * c + 1].w - P.camera[4 * c].w, P.camera[4 * c + 3].w - P.camera[4 * c + 2].w) / P.box_hi.w;

@@ -122,7 +122,7 @@ class StaticReflections:
         items = []
         cameras = self.cache.location(int(cell.corners[order[0]])).rays.cameras  # the heaviest corner's, as morph.combine
         for layer, texture, ubo, batches in self._layers:
-            agree = morph.AGREE_PIXELS * morph.pixel_angle(cameras[layer[0]])
+            agree = morph.AGREE_PIXELS * cameras[layer[0]].pixel_angle
             values = np.concatenate([params, [agree, 0, 0, 0], order]).astype(np.float32)
             ubo.update(gpu.types.Buffer("FLOAT", _BLEND_FLOATS, values))
             blend = BlendUniforms(texture, ubo)
