@@ -80,8 +80,11 @@ def test_build_then_stale_when_the_mirror_moves(bpy, tmp_path):
     mirror.location.x = 0.0  # back where it was built
     bpy.context.view_layer.update()
     assert status.current(bpy.context).state == "ready"
+    # Other settings in the panel: the cache still holds for its own grid and settings (a
+    # command-line build with overrides looks the same); the next build applies the panel's.
     bpy.context.scene.reflmorph.bounces = 2
-    assert status.current(bpy.context).state == "stale"
+    st = status.current(bpy.context)
+    assert st.state == "differs" and "bounces 2 (the cache's 1)" in st.message
 
 
 def test_live_session_pauses_when_stale_and_survives_unregister(bpy, tmp_path):

@@ -40,12 +40,9 @@ def test_build_info_render(tmp_path):
     cache = tmp_path / "cli.reflmorph"
     r = _run("info", cache, cwd=tmp_path)
     assert r.returncode == 0 and "8 locations" in r.stdout and "ray map 64^2" in r.stdout
-    # The tags given on the command line were not saved: the file still has no reflector.
-    r = _run("render", blend, "--out", tmp_path / "frame.png", cwd=tmp_path)
-    assert r.returncode == 2 and "no reflector" in r.stderr
-    r = _run("render", blend, "--reflectors", "Mirror", "--out", tmp_path / "frame.png", "--resolution", "128x96",
-             cwd=tmp_path)
-    assert r.returncode == 0, r.stderr
+    # The tags given on the command line were not saved: render uses the cache's reflectors, and says so.
+    r = _run("render", blend, "--out", tmp_path / "frame.png", "--resolution", "128x96", cwd=tmp_path)
+    assert r.returncode == 0 and "using the cache's Mirror" in r.stdout, r.stderr
     data = (tmp_path / "frame.png").read_bytes()
     assert data[:8] == b"\x89PNG\r\n\x1a\n" and int.from_bytes(data[16:20], "big") == 128
 

@@ -31,7 +31,7 @@ def test_mesh_validation():
 def test_grid_validation():
     with pytest.raises(InputError, match="no extent"):
         Grid([0, 0, 0], [0, 1, 1], (2, 2, 2))
-    with pytest.raises(InputError, match="at least one node"):
+    with pytest.raises(InputError, match="node count along x must be from 1"):
         Grid([0, 0, 0], [1, 1, 1], (0, 2, 2))
     g = Grid([0, 0, 0], [1, 1, 1], (2, 2, 1))
     cell = g.locate([0.5, 0.5, 7.0])

@@ -1,21 +1,32 @@
-"""The command line's Blender side: open a .blend, apply overrides, build or render."""
+"""The command line's Blender side: open a .blend, apply overrides, build or render.
+
+Overrides are checked by the engine's own validation (Grid, BuildSettings) before anything is
+set in Blender, and given to the build directly: Blender's property limits would clamp them.
+They are not saved into the .blend; the panel reads a cache's grid and settings from the cache.
+"""
 
 from __future__ import annotations
 
+import os
+import stat
+import sys
 from pathlib import Path
 
 import bpy
 
-from ..core import Grid, InputError
+from ..core import BuildSettings, Grid, InputError, load_cache
 from . import scene as scn
+from .notice import outside_text
+
+# A .blend starts with "BLENDER", or is gzip- or zstd-compressed.
+_BLEND_MAGIC = (b"BLENDER", b"\x1f\x8b", b"\x28\xb5\x2f\xfd")
+# Offscreen renders larger than this per side exceed what GPUs allocate.
+MAX_RESOLUTION = 16384
 
 
 def _ready(blend: str | None):
     if blend:
-        path = Path(blend)
-        if not path.exists():
-            raise InputError(f"no such file: {blend}")
-        bpy.ops.wm.open_mainfile(filepath=str(path.resolve()))
+        _open(Path(blend))
     if not hasattr(bpy.types.Object, "reflmorph"):  # the bpy module: register the add-on ourselves
         from .. import register
 
@@ -23,28 +34,64 @@ def _ready(blend: str | None):
     return bpy.context
 
 
-def _overrides(context, args):
+def _open(path: Path):
+    try:
+        mode = os.stat(path).st_mode
+    except OSError as e:
+        raise InputError(f"cannot open {path}: {e.strerror or e}") from None
+    if not stat.S_ISREG(mode):
+        raise InputError(f"{path} is {'a folder' if stat.S_ISDIR(mode) else 'not a file'}, not a .blend file")
+    try:
+        with open(path, "rb") as f:
+            head = f.read(7)
+    except OSError as e:
+        raise InputError(f"cannot read {path}: {e.strerror or e}") from None
+    if not head.startswith(_BLEND_MAGIC):
+        raise InputError(f"{path} is not a .blend file")
+    try:
+        bpy.ops.wm.open_mainfile(filepath=str(path.resolve()))
+    except RuntimeError as e:  # truncated or from a newer Blender: Blender's own words
+        reason = str(e).strip().removeprefix("Error:").strip().splitlines()[0]
+        raise InputError(f"cannot open {path}: {reason}") from None
+
+
+def _tag_reflectors(context, names_text: str):
     scene = context.scene
-    if args.reflectors:
-        names = [n.strip() for n in args.reflectors.split(",") if n.strip()]
-        missing = [n for n in names if n not in scene.objects]
-        if missing:
-            raise InputError(f"no object named {', '.join(missing)} in scene '{scene.name}'")
-        for ob in scene.objects:
-            ob.reflmorph.reflector = ob.name in names
-    for key, prop in (("ray_map", "ray_map"), ("depth", "octree_depth"), ("bounces", "bounces")):
-        value = getattr(args, key, None)
-        if value is not None:
-            setattr(scene.reflmorph, prop, value)
-    given = [getattr(args, k, None) for k in ("grid_lo", "grid_hi", "grid_shape")]
-    if any(g is not None for g in given):
-        if not all(g is not None for g in given):
-            raise InputError("--grid-lo, --grid-hi and --grid-shape go together")
-        return Grid(args.grid_lo, args.grid_hi, args.grid_shape)
-    return None
+    names = [n.strip() for n in names_text.split(",") if n.strip()]
+    missing = [n for n in names if n not in scene.objects]
+    if missing:
+        raise InputError(f"no object named {', '.join(missing)} in scene '{scene.name}'")
+    for n in names:
+        why = scn.why_not_reflector(scene.objects[n])
+        if why:
+            raise InputError(why)
+    for ob in scene.objects:
+        ob.reflmorph.reflector = ob.name in names
+
+
+def _settings_given(args) -> dict:
+    return {prop: getattr(args, key) for key, prop in (("ray_map", "ray_map"), ("depth", "octree_depth"),
+                                                       ("bounces", "bounces")) if getattr(args, key, None) is not None}
+
+
+def _grid_given(args) -> Grid | None:
+    vectors = [getattr(args, k, None) for k in ("grid_lo", "grid_hi", "grid_shape")]
+    if all(v is None for v in vectors):
+        return None
+    if not all(v is not None for v in vectors):
+        raise InputError("--grid-lo, --grid-hi and --grid-shape go together")
+    return Grid(*vectors)
+
+
+def _check_build_args(args):
+    """Overrides out of range are refused before Blender opens the file (by the engine's own
+    checks: Blender's property limits would clamp them)."""
+    BuildSettings(**_settings_given(args))
+    _grid_given(args)
 
 
 def run(args) -> str:
+    (_check_build_args if args.command == "build" else _check_render_args)(args)
     context = _ready(args.blend)
     if args.command == "build":
         return build(context, args)
@@ -55,17 +102,32 @@ def build(context, args) -> str:
     from ..cli import progress_line
     from ..core import build_cache
 
-    grid = _overrides(context, args)
-    inputs = scn.build_inputs(context, grid)
+    settings = BuildSettings(**{**scn.build_settings(context.scene).to_json(), **_settings_given(args)})
+    if args.reflectors:
+        _tag_reflectors(context, args.reflectors)
+    inputs = scn.build_inputs(context, _grid_given(args), settings)
     path = Path(args.out) if args.out else scn.cache_path()
     n = inputs.grid.count
     print(f"building {n} locations ({', '.join(m.name for m in inputs.reflectors)}) into {path}")
     cache = build_cache(inputs.reflectors, [], inputs.grid, inputs.settings, path, workers=args.workers,
-                        progress=progress_line, shard=args.shard, box=inputs.box)
+                        progress=progress_line, shard=args.shard, box=inputs.box,
+                        notice=lambda text: print(f"\n{text}", file=sys.stderr))
     if cache is None:
         return f"shard {args.shard[0]}/{args.shard[1]} built in {path}; run 'merge' once every shard is done"
     st = cache.stats
     return f"cache ready: {n} locations, {st['bytes_per_location'] * n / 1e6:.1f} MB in {path}"
+
+
+def _check_render_args(args):
+    """What can be refused before Blender opens the file."""
+    if args.resolution is not None and not all(1 <= v <= MAX_RESOLUTION for v in args.resolution):
+        w, h = args.resolution
+        raise InputError(f"--resolution must be WxH with each from 1 to {MAX_RESOLUTION} pixels, got {w}x{h}")
+    out = Path(args.out)
+    if out.is_dir():
+        raise InputError(f"--out {out} is a folder; name the PNG file to write")
+    if not out.parent.is_dir():
+        raise InputError(f"--out {out}: the folder {out.parent} does not exist")
 
 
 def render(context, args) -> str:
@@ -75,10 +137,20 @@ def render(context, args) -> str:
     camera = scene.objects.get(args.camera) if args.camera else scene.camera
     if camera is None or camera.type != "CAMERA":
         raise InputError(f"no camera {'named ' + args.camera if args.camera else 'in the scene'}")
-    _overrides(context, args)
-    # The cache's own grid and settings: it may have been built with command-line overrides.
-    cache = scn.open_current_cache(context, Path(args.cache) if args.cache else None, use_scene_grid=False)
+    if args.reflectors:
+        _tag_reflectors(context, args.reflectors)
+    cache = load_cache(Path(args.cache) if args.cache else scn.cache_path())
+    note = scn.adopt_reflectors(context, cache)
+    if note:
+        print(f"note: {note}")
+    scn.check_current(context, cache)
+    warning = outside_text(cache.grid, camera.matrix_world.translation)
+    if warning:
+        print(f"warning: camera '{camera.name}' is {warning}", file=sys.stderr)
     frame = render_camera(context, cache, camera, args.resolution)
-    write_png(args.out, frame)
+    try:
+        write_png(args.out, frame)
+    except OSError as e:
+        raise InputError(f"cannot write {args.out}: {e.strerror or e}") from None
     h, w = frame.colour.shape[:2]
     return f"wrote {args.out} ({w}x{h}, camera '{camera.name}')"

@@ -10,15 +10,18 @@ import numpy as np
 
 from . import scene as scn
 from . import status
+from .notice import ViewportNotice
 from .view import ReflectionView
 
 
 class Session:
     def __init__(self, context):
         self.cache = scn.open_current_cache(context)
+        self.note = scn.adopt_reflectors(context, self.cache)
         self.path = context.scene.reflmorph.path_mode
         self.view = ReflectionView(context, self.cache, path=self.path)
         self.handle = bpy.types.SpaceView3D.draw_handler_add(_draw, (), "WINDOW", "POST_VIEW")
+        self.notice = ViewportNotice(self.cache)
         self.dirty_static = False
         self.dirty_moving: set[str] = set()
         self.paused = ""
@@ -27,6 +30,7 @@ class Session:
         if self.handle is not None:
             bpy.types.SpaceView3D.draw_handler_remove(self.handle, "WINDOW")
             self.handle = None
+        self.notice.close()
 
 
 _session: Session | None = None
@@ -43,7 +47,7 @@ def start(context) -> str:
     _session = Session(context)
     context.scene.reflmorph.live = True
     _redraw()
-    return _session.view.description
+    return _session.view.description + (f"; {_session.note}" if _session.note else "")
 
 
 def stop(context=None, reason: str = ""):
@@ -105,7 +109,8 @@ def _refresh(context, s: Session):
 @bpy.app.handlers.persistent
 def on_depsgraph_update(scene, depsgraph):
     """Edits: a reflector changed -> the cache is stale (pause); a static object changed ->
-    re-project it; a moving object deformed -> rebuild it (a pure move needs nothing)."""
+    re-project it; a moving object deformed -> rebuild it (a pure move needs nothing). The
+    sampling volume only changes the next build: the cache keeps its own grid."""
     touched_reflector = False
     s = _session
     for update in depsgraph.updates:
@@ -114,7 +119,9 @@ def on_depsgraph_update(scene, depsgraph):
             if isinstance(update.id, bpy.types.Scene):
                 status.touch()
             continue
-        if scn.is_reflector(ob) or ob == scene.reflmorph.volume:
+        if ob == scene.reflmorph.volume:
+            status.touch()
+        elif scn.is_reflector(ob):
             if update.is_updated_transform or update.is_updated_geometry:
                 touched_reflector = True
         elif s is not None and ob.type in scn.GEOMETRY_TYPES:
@@ -126,7 +133,7 @@ def on_depsgraph_update(scene, depsgraph):
     if touched_reflector:
         status.touch()
         if s is not None:
-            s.paused = "the cache is stale (a reflector or the sampling volume changed): rebuild it"
+            s.paused = "the cache is stale (a reflector changed): rebuild it"
             scene.reflmorph.status = s.paused
 
 

@@ -194,6 +194,9 @@ class REFLMORPH_OT_error_map(bpy.types.Operator):
         except ReflMorphError as e:
             self.report({"ERROR"}, str(e))
             return {"CANCELLED"}
+        note = scn.adopt_reflectors(context, cache)
+        if note:
+            self.report({"INFO"}, note)
         r = scene.render
         size = tuple(max(16, int(v * r.resolution_percentage / 100 * self.scale)) for v in (r.resolution_x, r.resolution_y))
         truth = groundtruth.render_positions(scene, size=size, reflections=cache.settings.bounces)

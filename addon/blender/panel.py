@@ -5,7 +5,7 @@ from __future__ import annotations
 import bpy
 
 from ..core import ReflMorphError, estimate
-from . import live, operators, scene as scn, status
+from . import live, notice, operators, scene as scn, status
 
 
 class REFLMORPH_PT_object(bpy.types.Panel):
@@ -25,8 +25,7 @@ class REFLMORPH_PT_object(bpy.types.Panel):
 def _object_settings(layout, ob):
     s = ob.reflmorph
     row = layout.row(align=True)
-    if ob.type == "MESH":
-        row.prop(s, "reflector")
+    row.prop(s, "reflector")
     sub = row.row()
     sub.enabled = not s.reflector
     sub.prop(s, "dynamic")
@@ -67,7 +66,7 @@ class REFLMORPH_PT_sidebar(bpy.types.Panel):
 
         st = status.current(context)
         box = layout.box()
-        icon = {"ready": "CHECKMARK", "stale": "ERROR", "missing": "QUESTION"}.get(st.state, "ERROR")
+        icon = {"ready": "CHECKMARK", "differs": "INFO", "stale": "ERROR", "missing": "QUESTION"}.get(st.state, "ERROR")
         box.label(text=f"Cache: {st.message}", icon=icon)
         job = operators.job()
         if s.building and job is not None and job.running:
@@ -85,10 +84,10 @@ class REFLMORPH_PT_sidebar(bpy.types.Panel):
         rv3d = context.region_data
         if on and rv3d is not None and not rv3d.is_perspective:
             layout.label(text="orthographic view: no eye point, reflections hidden", icon="INFO")
-        if on and s.volume is not None:
-            eye = rv3d.view_matrix.inverted().translation if rv3d is not None else None
-            if eye is not None and not live.session().cache.locate(tuple(eye)).inside:
-                layout.label(text="view outside the sampling volume: reflections approximate", icon="ERROR")
+        eye = notice.view_eye(rv3d)
+        outside = notice.outside_text(live.session().cache.grid, eye) if on and eye is not None else ""
+        if outside:
+            layout.label(text=f"view {outside}", icon="ERROR")
         if s.status and not (s.building and job is not None and job.running):
             layout.label(text=s.status)
 

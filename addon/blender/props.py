@@ -7,6 +7,7 @@ import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, IntVectorProperty, PointerProperty, \
     StringProperty
 
+from ..core.settings import LIMITS
 from . import status
 
 
@@ -35,14 +36,16 @@ class REFLMORPH_PG_scene(bpy.types.PropertyGroup):
     resolution: IntVectorProperty(
         name="Grid", size=3, default=(4, 4, 2), min=1, max=64, update=_changed,
         description="Sampling locations along each axis of the volume")
+    # The engine's limits (settings.LIMITS), so that a value the panel takes is one it builds.
     ray_map: IntProperty(
-        name="Ray Map", default=256, min=32, max=2048, update=_changed,
+        name="Ray Map", default=256, min=LIMITS["ray_map"][0], max=LIMITS["ray_map"][1], soft_min=32, soft_max=2048,
+        update=_changed,
         description="Rays per side shot at each reflector from each sampling location")
     octree_depth: IntProperty(
-        name="Octree Depth", default=5, min=1, max=8, update=_changed,
+        name="Octree Depth", default=5, min=LIMITS["octree_depth"][0], max=LIMITS["octree_depth"][1], update=_changed,
         description="Depth of the uniform part of each location's ray octree")
     bounces: IntProperty(
-        name="Bounces", default=1, min=1, max=4, update=_changed,
+        name="Bounces", default=1, min=LIMITS["bounces"][0], max=LIMITS["bounces"][1], update=_changed,
         description="Reflections followed per ray (2 shows a mirror seen in a mirror)")
     live: BoolProperty(name="Live Reflections", default=False, options={"SKIP_SAVE"},
                        description="Whether the viewport overlay is on")

@@ -9,15 +9,16 @@ from pathlib import Path
 import bpy
 import numpy as np
 
-from ..core import BuildSettings, Grid, InputError, Mesh, StaleCacheError, load_cache, scene_box
+from ..core import BuildSettings, Grid, InputError, Mesh, ReflMorphError, StaleCacheError, load_cache, scene_box
 from ..core.reflected import ReflectedMesh
 
+# Objects with a surface: meshes, and what Blender converts to one (evaluated, ``to_mesh``).
 GEOMETRY_TYPES = {"MESH", "CURVE", "SURFACE", "META", "FONT"}
 DEFAULT_COLOUR = (0.8, 0.8, 0.8, 1.0)
 
 
 def is_reflector(ob) -> bool:
-    return ob.type == "MESH" and ob.reflmorph.reflector
+    return ob.type in GEOMETRY_TYPES and ob.reflmorph.reflector
 
 
 def reflector_objects(context) -> list:
@@ -28,6 +29,16 @@ def reflector_objects(context) -> list:
 def diffuse_objects(context) -> list:
     return sorted((ob for ob in context.view_layer.objects
                    if ob.type in GEOMETRY_TYPES and not is_reflector(ob) and ob.visible_get()), key=lambda ob: ob.name)
+
+
+def why_not_reflector(ob) -> str:
+    """Why an object cannot be a reflector ("" if it can)."""
+    if ob.type not in GEOMETRY_TYPES:
+        return (f"'{ob.name}' is a {ob.type.lower().replace('_', ' ')}, which has no surface to reflect: only meshes, "
+                "curves, surfaces, metaballs and text can be reflectors")
+    if not ob.visible_get():
+        return f"reflector '{ob.name}' is hidden: show it (or untick Reflector)"
+    return ""
 
 
 @dataclass
@@ -43,9 +54,13 @@ class MeshData:
 
 
 def mesh_data(ob, depsgraph, world: bool = True) -> MeshData:
+    """The evaluated object's triangles (curves, surfaces, metaballs and text converted)."""
     ev = ob.evaluated_get(depsgraph)
     me = ev.to_mesh()
     try:
+        if me is None or len(me.vertices) == 0:  # nothing to convert, or an empty mesh (no "position")
+            return MeshData(np.zeros((0, 3)), np.zeros((0, 3), np.int32), np.zeros((0, 3), np.int32),
+                            np.zeros((0, 3, 3)), None, np.zeros(0, np.int32))
         me.calc_loop_triangles()
         n_t, n_v, n_l = len(me.loop_triangles), len(me.vertices), len(me.loops)
         pos = np.empty(n_v * 3, np.float32)
@@ -75,17 +90,60 @@ def mesh_data(ob, depsgraph, world: bool = True) -> MeshData:
     return MeshData(p, tri.reshape(-1, 3), loops.reshape(-1, 3), n, uvs, mat)
 
 
-def reflector_meshes(context, depsgraph=None) -> list[Mesh]:
+def reflector_meshes(context, depsgraph=None, objects=None) -> list[Mesh]:
+    """The reflectors' meshes: of the tagged objects, or of ``objects``; says which object is
+    the problem when there is none to use."""
     depsgraph = depsgraph or context.evaluated_depsgraph_get()
+    if objects is None:
+        tagged = sorted((ob for ob in context.view_layer.objects if ob.reflmorph.reflector), key=lambda ob: ob.name)
+        for ob in tagged:  # a camera or light tagged by a script is an error; a hidden mirror, when it is the last
+            if ob.type not in GEOMETRY_TYPES or not reflector_objects(context):
+                if why_not_reflector(ob):
+                    raise InputError(why_not_reflector(ob))
+        objects = reflector_objects(context)
     out = []
-    for ob in reflector_objects(context):
+    for ob in objects:
         d = mesh_data(ob, depsgraph)
         if len(d.triangles) == 0:
-            raise InputError(f"reflector '{ob.name}' has no faces")
+            hint = "" if ob.type == "MESH" else f" (a {ob.type.lower()}: give it a bevel, extrusion or fill)"
+            raise InputError(f"reflector '{ob.name}' has no faces{hint}")
         out.append(Mesh(d.positions, d.triangles, d.corner_normals, ob.name))
     if not out:
         raise InputError("no reflector: tick Reflector in a mesh's Object properties (Reflection Morphing panel)")
     return out
+
+
+def cache_reflector_objects(context, cache) -> list:
+    """The scene's objects a cache was built for, by name (for a scene with none tagged)."""
+    names = [r["name"] for r in cache.manifest["reflectors"]]
+    objects = [context.view_layer.objects.get(n) for n in names]
+    missing = [n for n, ob in zip(names, objects) if ob is None]
+    if missing:
+        raise InputError(f"no reflector is tagged, and the cache's reflectors {missing} are not in this scene: "
+                         "tick Reflector on the mirrors")
+    for ob in objects:
+        if why_not_reflector(ob):
+            raise InputError(why_not_reflector(ob))
+    return objects
+
+
+def current_reflectors(context, cache) -> tuple[list, str]:
+    """The reflectors to show ``cache`` on: the tagged ones or, when none is tagged (a build
+    from the command line with --reflectors), the cache's own; and a note saying so."""
+    if any(ob.reflmorph.reflector for ob in context.view_layer.objects):
+        return reflector_objects(context), ""
+    objects = cache_reflector_objects(context, cache)
+    return objects, f"no reflector is tagged: using the cache's {', '.join(ob.name for ob in objects)}"
+
+
+def adopt_reflectors(context, cache) -> str:
+    """Tag the cache's reflectors when none is tagged (the view draws the tagged ones); returns
+    the note saying so, or "" when tags were there. Not in a draw callback: it writes data."""
+    objects, note = current_reflectors(context, cache)
+    if note:
+        for ob in objects:
+            ob.reflmorph.reflector = True
+    return note
 
 
 def sampling_grid(scene) -> Grid:
@@ -130,24 +188,40 @@ class BuildInputs:
     box: tuple[np.ndarray, np.ndarray]
 
 
-def build_inputs(context, grid: Grid | None = None) -> BuildInputs:
+def build_inputs(context, grid: Grid | None = None, settings: BuildSettings | None = None) -> BuildInputs:
+    """What Build Cache builds: the tagged reflectors, and the sampling volume and settings of
+    the panel unless given (command-line overrides)."""
     depsgraph = context.evaluated_depsgraph_get()
     reflectors = reflector_meshes(context, depsgraph)
     grid = grid or sampling_grid(context.scene)
-    return BuildInputs(reflectors, grid, build_settings(context.scene), box_of(context, reflectors, grid, depsgraph))
+    return BuildInputs(reflectors, grid, settings or build_settings(context.scene),
+                       box_of(context, reflectors, grid, depsgraph))
 
 
-def open_current_cache(context, path=None, use_scene_grid: bool = True):
-    """The cache of this scene, checked against its reflectors (and, by default, its sampling
-    volume and settings); StaleCacheError says what changed."""
+def open_current_cache(context, path=None):
+    """The cache of this scene, checked against its reflectors (check_current)."""
     cache = load_cache(path or cache_path())
-    reflectors = reflector_meshes(context)
-    grid = sampling_grid(context.scene) if use_scene_grid else None
-    settings = build_settings(context.scene) if use_scene_grid else None
-    changed = cache.differences(reflectors, grid, settings)
+    check_current(context, cache)
+    return cache
+
+
+def check_current(context, cache):
+    """StaleCacheError, saying what changed, unless the cache holds this scene's reflectors
+    (the tagged ones, else the cache's: current_reflectors). The cache's own grid and settings
+    are used, whatever the panel says (see panel_differences)."""
+    objects, _ = current_reflectors(context, cache)
+    changed = cache.differences(reflector_meshes(context, objects=objects))
     if changed:
         raise StaleCacheError("the cache is stale (" + "; ".join(changed) + "): rebuild it")
-    return cache
+
+
+def panel_differences(context, cache) -> list[str]:
+    """How the panel's sampling volume and settings differ from the cache's (what the next
+    Build Cache changes); the cache stays usable: its reflections hold for its own grid."""
+    try:
+        return cache.differences(grid=sampling_grid(context.scene), settings=build_settings(context.scene))
+    except ReflMorphError as e:
+        return [str(e)]
 
 
 def cache_path(blend_path: str | None = None) -> Path:

@@ -13,7 +13,9 @@ from . import scene as scn
 
 @dataclass
 class CacheStatus:
-    state: str  # "unsaved", "missing", "ready", "stale", "incomplete", "invalid"
+    # "unsaved", "missing", "ready", "differs" (ready, but the panel's settings are not the
+    # cache's: the next build changes it), "stale", "incomplete", "invalid"
+    state: str
     message: str
     path: str = ""
     locations: int = 0
@@ -51,9 +53,15 @@ def _compute(context) -> CacheStatus:
         return CacheStatus("incomplete" if "resume" in str(e) else "invalid", str(e), str(path))
     n, mb = cache.grid.count, cache.stats["bytes_per_location"] * cache.grid.count / 1e6
     try:
-        scn.open_current_cache(context, path)
+        scn.check_current(context, cache)
+        _, note = scn.current_reflectors(context, cache)
     except StaleCacheError as e:
         return CacheStatus("stale", str(e), str(path), n, mb)
     except ReflMorphError as e:
         return CacheStatus("stale", f"cannot be checked: {e}", str(path), n, mb)
-    return CacheStatus("ready", f"{n} locations, {mb:.0f} MB", str(path), n, mb)
+    message = f"{n} locations, {mb:.0f} MB" + (f" ({note})" if note else "")
+    differs = scn.panel_differences(context, cache)
+    if differs:
+        return CacheStatus("differs", f"{message}; built with other settings than the panel's: " + "; ".join(differs)
+                           + " (Build Cache applies the panel's)", str(path), n, mb)
+    return CacheStatus("ready", message, str(path), n, mb)

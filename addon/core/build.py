@@ -7,26 +7,26 @@ a farm can split the work with ``shard=(i, n)`` and join it with ``merge_shards`
 
 from __future__ import annotations
 
-import hashlib
-import json
 import os
 import threading
 import time
 from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
 from . import cachefile
-from .errors import BuildCancelled, InputError, MemoryBudgetError
+from .buildlock import BuildLock
+from .cacheschema import Identity
+from .errors import BuildCancelled, CorruptCacheError, InputError, MemoryBudgetError
 from .grid import Grid
 from .mesh import Mesh
 from .octree import RayOctree
 from .paths import trace_location
 from .resources import available_memory, free_disk
-from .settings import BuildSettings, check_box, scene_box
+from .settings import BuildSettings, check_box, scene_box, whole_number
 from .tracing import Tracer
 
 # Bytes per ray-map pixel and plane on disk (t0 or start, direction, length, layer) and, when
@@ -35,8 +35,6 @@ _DISK_PER_PIXEL = 20
 _RAM_PER_PIXEL = 140
 # At most this many locations are ever estimated to be loaded at once (two cells and spare).
 _RESIDENT_LOCATIONS = 16
-# Refuse a grid with more sampling locations than this outright.
-MAX_LOCATIONS = 250_000
 
 
 @dataclass(frozen=True)
@@ -63,35 +61,19 @@ def estimate(grid: Grid, settings: BuildSettings, n_reflectors: int) -> Estimate
 
 def inputs_hash(reflectors: list[Mesh], grid: Grid, settings: BuildSettings, box) -> str:
     """What a cache depends on. Diffuse objects are not part of it: they may move freely."""
-    lo, hi = box
-    record = {
-        "version": cachefile.VERSION,
-        "grid": grid.to_json(),
-        "settings": settings.to_json(),
-        "box": [np.asarray(lo, float).tolist(), np.asarray(hi, float).tolist()],
-        "reflectors": [m.digest() for m in reflectors],
-    }
-    return hashlib.sha256(json.dumps(record, sort_keys=True).encode()).hexdigest()
+    return cachefile.inputs_digest(grid.to_json(), settings.to_json(), box, [m.digest() for m in reflectors])
 
 
-def check_inputs(reflectors, grid: Grid, settings: BuildSettings, box, folder=None) -> Estimate:
+def check_inputs(reflectors, grid: Grid, settings: BuildSettings, box) -> Estimate:
     """Reject what cannot be built, with a message a user can act on."""
     if not reflectors:
         raise InputError("no reflector: tag at least one mesh as a reflector")
-    if grid.count > MAX_LOCATIONS:
-        raise MemoryBudgetError(f"the grid has {grid.count} sampling locations (shape {grid.shape}); "
-                                f"at most {MAX_LOCATIONS} are supported: use fewer nodes per axis")
     est = estimate(grid, settings, len(reflectors))
     mem = available_memory()
     if mem is not None and est.ram_bytes > mem:
         raise MemoryBudgetError(f"ray maps of {settings.ray_map}^2 for {len(reflectors)} reflectors with {settings.bounces} "
-                                f"bounces need ~{est.ram_bytes / 1e9:.1f} GB of memory, {mem / 1e9:.1f} GB is available: "
+                                f"bounces need ~{_amount(est.ram_bytes)} of memory, {_amount(mem)} is available: "
                                 "use a smaller ray map or fewer bounces")
-    if folder is not None:
-        disk = free_disk(folder)
-        if disk is not None and est.disk_bytes > disk:
-            raise MemoryBudgetError(f"the cache needs ~{est.disk_bytes / 1e9:.1f} GB on disk, {disk / 1e9:.1f} GB is free in "
-                                    f"{folder}: use fewer sampling locations or a smaller ray map")
     lo, hi = box
     locations = grid.locations()
     outside = ~np.all((locations >= lo) & (locations <= hi), axis=1)
@@ -104,6 +86,18 @@ def check_inputs(reflectors, grid: Grid, settings: BuildSettings, box, folder=No
             raise InputError(f"sampling location {np.round(locations[np.argmax(inside)], 4).tolist()} is inside "
                              f"reflector '{m.name}'; shrink or move the sampling volume")
     return est
+
+
+def _check_disk(folder, needed: int):
+    """Refuse a build whose remaining locations do not fit on the disk."""
+    disk = free_disk(folder)
+    if disk is not None and needed > disk:
+        raise MemoryBudgetError(f"the locations left to build need ~{_amount(needed)} on disk, {_amount(disk)} is free "
+                                f"in {folder}: free some space, use fewer sampling locations or a smaller ray map")
+
+
+def _amount(n: float) -> str:
+    return f"{n / 1e9:.1f} GB" if n >= 1e9 else f"{n / 1e6:.1f} MB" if n >= 1e6 else f"{n / 1e3:.0f} kB"
 
 
 def _inside_closed(mesh: Mesh, points: np.ndarray) -> np.ndarray:
@@ -156,53 +150,84 @@ ProgressFn = Callable[[int, int, float], None]
 def build_cache(reflectors: list[Mesh], occluders: list[Mesh] | None = None, grid: Grid | None = None,
                 settings: BuildSettings | None = None, path=None, workers: int | None = None,
                 progress: ProgressFn | None = None, shard: tuple[int, int] | None = None,
-                cancel: threading.Event | None = None, box=None):
+                cancel: threading.Event | None = None, box=None, notice: Callable[[str], None] | None = None):
     """Build (or resume) the cache at ``path`` and return it loaded.
 
     ``occluders`` (the diffuse meshes) only widen the default scene box: the cache does not
     depend on them. ``progress(done, total, eta_seconds)`` is called from this thread.
     ``shard=(i, n)`` builds locations i, i+n, i+2n, ...; join the shards with merge_shards.
     Setting ``cancel`` stops after the locations in flight; they are kept for a later resume.
+    One build at a time writes into a folder (buildlock.py); ``notice(text)`` hears that this
+    one waits for another.
     """
     from .cache import load_cache
 
     if grid is None or path is None:
         raise InputError("build_cache needs a grid and a path")
     settings = settings or BuildSettings()
+    workers = (os.cpu_count() or 1) if workers is None else whole_number(workers, "workers", 1, 1024, "threads")
+    if shard is not None:
+        i, n = shard
+        if not (isinstance(i, int) and isinstance(n, int) and 0 <= i < n):
+            raise InputError(f"shard must be (i, n) with 0 <= i < n, got {shard}")
     reflectors = list(reflectors)
     if not reflectors:
         raise InputError("no reflector: tag at least one mesh as a reflector")
     if box is None:
         box = scene_box(reflectors + list(occluders or []), [grid.lo, grid.hi])
     box = check_box(*box)
+    est = check_inputs(reflectors, grid, settings, box)
     folder = cachefile.make_folder(path)
-    check_inputs(reflectors, grid, settings, box, folder)
     digest = inputs_hash(reflectors, grid, settings, box)
-    if shard is not None:
-        i, n = shard
-        if not (isinstance(i, int) and isinstance(n, int) and 0 <= i < n):
-            raise InputError(f"shard must be (i, n) with 0 <= i < n, got {shard}")
-    todo = [k for k in range(grid.count) if shard is None or k % shard[1] == shard[0]]
-    stats = {}
-    pending = []
+    describe = f"{grid.count} locations {grid.shape}, {settings.describe()}, reflectors {[m.name for m in reflectors]}"
+    with BuildLock(folder, digest, describe, cancel, notice):
+        cachefile.remove_temporaries(folder)
+        todo = [k for k in range(grid.count) if shard is None or k % shard[1] == shard[0]]
+        sizes = {"W": settings.ray_map, "C": len(reflectors), "B": settings.bounces}
+        stats = _kept(folder, todo, Identity(0, digest, None, box, sizes), grid)
+        pending = [k for k in todo if k not in stats]
+        _check_disk(folder, est.disk_bytes // grid.count * len(pending))
+        cancelled = _build(_Scene(reflectors, box, settings), folder, grid, digest, pending, stats, len(todo),
+                           workers, progress, cancel)
+        record = _manifest(grid, settings, box, reflectors, digest, stats)
+        # A cancelled build still records what it has, so a reader can say how far it got.
+        cachefile.write_json(folder / (cachefile.shard_name(*shard) if shard else cachefile.MANIFEST), record)
+    if cancelled:
+        raise BuildCancelled(f"build cancelled after {len(stats)} of {len(todo)} locations; they are kept and a new "
+                             "build resumes")
+    return None if shard else load_cache(folder)
+
+
+def _kept(folder, todo, build: Identity, grid: Grid) -> dict[int, dict]:
+    """Stats of the locations a resumed build keeps: their files are whole, valid and of these
+    inputs (checked as a load checks them). Anything else is rebuilt."""
+    kept = {}
+    nodes = grid.locations()
     for k in todo:
-        meta = cachefile.read_location_meta(folder / cachefile.location_name(k))
-        if meta is not None and meta.get("inputs") == digest and meta.get("index") == k:
-            stats[k] = meta["stats"]  # built before: resume skips it
-        else:
-            pending.append(k)
-    scene = _Scene(reflectors, box, settings)
+        path = folder / cachefile.location_name(k)
+        if not os.path.lexists(path):
+            continue
+        try:
+            _, meta, (size, sha) = cachefile.read_location(path, replace(build, index=k, node=nodes[k]))
+        except CorruptCacheError:
+            continue
+        kept[k] = {**meta["stats"], "file_bytes": size, "sha256": sha, "seconds": None}
+    return kept
+
+
+def _build(scene, folder, grid, digest, pending, stats, total, workers, progress, cancel) -> bool:
+    """Build ``pending`` locations into ``stats``; True if cancelled. The first failure (a full
+    disk) stops the build: queued locations are dropped, those in flight finish."""
     locations = grid.locations()
-    workers = max(1, workers or os.cpu_count() or 1)
-    total, done = len(todo), len(todo) - len(pending)
-    start = time.perf_counter()
+    done, start = total - len(pending), time.perf_counter()
     if progress:
         progress(done, total, float("nan"))
 
     def one(k):
         arrays, st, seconds = scene.build_location(locations[k])
-        cachefile.write_location(folder / cachefile.location_name(k), arrays, {"index": k, "inputs": digest, "stats": st})
-        return k, {**st, "seconds": seconds}
+        size, sha = cachefile.write_location(folder / cachefile.location_name(k), arrays,
+                                             {"index": k, "inputs": digest, "stats": st})
+        return k, {**st, "file_bytes": size, "sha256": sha, "seconds": seconds}
 
     cancelled = False
     with ThreadPoolExecutor(max_workers=workers) as pool:
@@ -218,26 +243,25 @@ def build_cache(reflectors: list[Mesh], occluders: list[Mesh] | None = None, gri
                 break
             finished, running = wait(running, return_when=FIRST_COMPLETED)
             for f in finished:
-                k, st = f.result()
+                try:
+                    k, st = f.result()
+                except BaseException:
+                    for g in running:
+                        g.cancel()
+                    raise
                 stats[k] = st
                 done += 1
             if cancel is not None and cancel.is_set():
                 cancelled = True
             if progress:
-                built = done - (len(todo) - len(pending))
-                rate = (time.perf_counter() - start) / max(built, 1)
+                rate = (time.perf_counter() - start) / max(done - (total - len(pending)), 1)
                 progress(done, total, rate * (total - done))
-    record = _manifest(folder, grid, settings, box, reflectors, digest, stats)
-    # A cancelled build still records what it has, so a reader can say how far it got.
-    cachefile.write_json(folder / (cachefile.shard_name(*shard) if shard else cachefile.MANIFEST), record)
-    if cancelled:
-        raise BuildCancelled(f"build cancelled after {done} of {total} locations; they are kept and a new build resumes")
-    return None if shard else load_cache(folder)
+    return cancelled
 
 
-def _manifest(folder, grid, settings, box, reflectors, digest, stats: dict[int, dict]) -> dict:
+def _manifest(grid, settings, box, reflectors, digest, stats: dict[int, dict]) -> dict:
     entries = [{"index": k, "file": cachefile.location_name(k), "bytes": stats[k]["bytes"], "layers": stats[k]["layers"],
-                "file_bytes": os.path.getsize(folder / cachefile.location_name(k)),
+                "file_bytes": stats[k]["file_bytes"], "sha256": stats[k]["sha256"],
                 "rays_per_leaf_avg": stats[k]["rays_per_leaf_avg"], "rays_per_leaf_max": stats[k]["rays_per_leaf_max"],
                 "seconds": stats[k].get("seconds")} for k in sorted(stats)]
     return {
@@ -279,7 +303,7 @@ def merge_shards(path):
     shards = sorted(folder.glob("shard_*_of_*.json"))
     if not shards:
         raise InputError(f"no shard manifests in {folder}")
-    records = [cachefile.read_json(s) for s in shards]
+    records = [cachefile.read_manifest(s, _shard_of(s)) for s in shards]
     first = records[0]
     for s, r in zip(shards, records):
         if r["inputs"] != first["inputs"]:
@@ -292,5 +316,18 @@ def merge_shards(path):
     merged = dict(first)
     merged["locations"] = [by_index[k] for k in sorted(by_index)]
     merged["stats"] = _summary(merged["locations"])
-    cachefile.write_json(folder / cachefile.MANIFEST, merged)
+    with BuildLock(folder, first["inputs"], f"merging {len(shards)} shards"):
+        cachefile.write_json(folder / cachefile.MANIFEST, merged)
     return load_cache(folder)
+
+
+def _shard_of(path: Path) -> tuple[int, int]:
+    """(i, n) from a shard manifest's name, shard_iii_of_nnn.json."""
+    parts = path.stem.split("_")
+    try:
+        i, n = int(parts[1]), int(parts[3])
+    except (IndexError, ValueError):
+        raise InputError(f"{path.name} is not named like a shard manifest (shard_000_of_004.json)") from None
+    if not 0 <= i < n:
+        raise InputError(f"{path.name} names shard {i} of {n}, which does not exist")
+    return i, n

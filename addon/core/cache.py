@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import stat
 import threading
 from collections import OrderedDict
 from dataclasses import fields
@@ -12,12 +13,17 @@ from pathlib import Path
 import numpy as np
 
 from . import cachefile, morph
-from .errors import CacheError, CorruptCacheError, StaleCacheError
+from .cacheschema import Identity
+from .errors import CacheError, CorruptCacheError, MemoryBudgetError, StaleCacheError
 from .grid import CellLocation, Grid
 from .location import LocationRays
 from .octree import RayOctree
 from .projection import LocationProjector, Projection
+from .resources import available_memory
 from .settings import BuildSettings
+
+# Bytes of projection tables per ray-map texel and layer when a location is loaded (patches.py).
+_LOADED_PER_TEXEL = 160
 
 
 class Cache:
@@ -30,6 +36,7 @@ class Cache:
         self.settings = BuildSettings.from_json(manifest["settings"])
         self.box = tuple(np.asarray(b, np.float64) for b in manifest["box"])
         self.inputs_hash = manifest["inputs"]
+        self.sizes = {"W": self.settings.ray_map, "C": len(manifest["reflectors"]), "B": self.settings.bounces}
         self.resident = resident
         self._loaded: OrderedDict[int, LocationProjector] = OrderedDict()
         self._lock = threading.Lock()
@@ -53,22 +60,26 @@ class Cache:
     def is_stale(self, inputs_hash: str) -> bool:
         return inputs_hash != self.inputs_hash
 
-    def differences(self, reflectors, grid: Grid | None = None, settings: BuildSettings | None = None) -> list[str]:
-        """What no longer matches the cache, in words (empty: the cache is current). The scene
-        box is the cache's own: diffuse objects may move without making it stale."""
+    def differences(self, reflectors=None, grid: Grid | None = None, settings: BuildSettings | None = None) -> list[str]:
+        """What of the given reflectors, grid and settings differs from the cache's, in words
+        (empty: the same). The scene box is the cache's own: diffuse objects may move freely."""
         out = []
-        built = self.manifest["reflectors"]
-        names = [m.name for m in reflectors]
-        if [r["name"] for r in built] != names:
-            out.append(f"reflectors are now {names or 'none'}, the cache has {[r['name'] for r in built]}")
-        else:
-            out += [f"reflector '{m.name}' moved or changed" for m, r in zip(reflectors, built) if m.digest() != r["digest"]]
+        if reflectors is not None:
+            built = self.manifest["reflectors"]
+            names = [m.name for m in reflectors]
+            if [r["name"] for r in built] != names:
+                out.append(f"reflectors are now {names or 'none'}, the cache has {[r['name'] for r in built]}")
+            else:
+                out += [f"reflector '{m.name}' moved or changed" for m, r in zip(reflectors, built)
+                        if m.digest() != r["digest"]]
         if grid is not None and grid.to_json() != self.grid.to_json():
-            out.append("the sampling volume or its grid changed")
+            out.append(f"sampling grid {grid.shape} from {np.round(grid.lo, 3).tolist()} to {np.round(grid.hi, 3).tolist()}, "
+                       f"the cache's is {self.grid.shape} from {np.round(self.grid.lo, 3).tolist()} to "
+                       f"{np.round(self.grid.hi, 3).tolist()}")
         if settings is not None and settings != self.settings:
-            changed = [f"{k} {getattr(self.settings, k)} -> {v}" for k, v in settings.to_json().items()
-                       if getattr(self.settings, k) != v]
-            out.append("settings changed: " + ", ".join(changed))
+            changed = [f"{k.replace('_', ' ')} {v} (the cache's {getattr(self.settings, k)})"
+                       for k, v in settings.to_json().items() if getattr(self.settings, k) != v]
+            out.append(", ".join(changed))
         return out
 
     def locate(self, eye) -> CellLocation:
@@ -92,16 +103,18 @@ class Cache:
     def _read(self, index: int) -> LocationProjector:
         if not 0 <= index < self.grid.count:
             raise IndexError(f"location {index} is not in this cache (0..{self.grid.count - 1})")
-        path = self.folder / cachefile.location_name(index)
-        arrays, meta = cachefile.read_location(path)
-        if meta.get("index") != index or meta.get("inputs") != self.inputs_hash:
-            raise CorruptCacheError(f"cache file {path} belongs to another build; rebuild the cache")
-        try:
-            rays = LocationRays.from_arrays(arrays, str(path))
-            octree = RayOctree.from_arrays(arrays)
-        except KeyError as e:
-            raise CorruptCacheError(f"cache file {path} lacks {e}; rebuild the cache") from e
-        return LocationProjector(rays, octree)
+        entry = self.manifest["locations"][index]
+        path = self.folder / entry["file"]
+        identity = Identity(index, self.inputs_hash, self.grid.node(self.grid.ijk(index)), self.box, self.sizes)
+        arrays, meta, _ = cachefile.read_location(path, identity, (entry["file_bytes"], entry["sha256"]))
+        if meta["stats"]["layers"] != entry["layers"]:
+            raise CorruptCacheError(f"cache file {path} holds other layers than the manifest lists; rebuild the cache")
+        need = len(entry["layers"]) * self.settings.ray_map ** 2 * _LOADED_PER_TEXEL
+        mem = available_memory()
+        if mem is not None and need > mem:
+            raise MemoryBudgetError(f"location {index} needs ~{need / 1e9:.1f} GB of memory to load, "
+                                    f"{mem / 1e9:.1f} GB is available")
+        return LocationProjector(LocationRays.from_arrays(arrays, str(path)), RayOctree.from_arrays(arrays))
 
     def prefetch(self, indices, then=None):
         """Load locations in a background thread (and run ``then(projector)`` on each), so
@@ -155,11 +168,13 @@ class Cache:
 
     def morph(self, points, eye, min_weight: float = morph.MIN_WEIGHT) -> list[Projection]:
         """The reflections of (moving) points seen from ``eye``: projected at the eye's cell's
-        corners (heaviest first) and blended."""
-        corners = _corners(self.locate(eye))
+        corners (heaviest first) and blended. An eye outside the grid is held at its edge
+        (Grid.clamp): the nearest cell's reflections, without parallax beyond it."""
+        cell = self.locate(eye)
+        corners = _corners(cell)
         per_location = self.project_at(points, [i for i, _ in corners])
         per_corner = [(w, self.location(i).rays, p) for (i, w), p in zip(corners, per_location)]
-        return morph.combine(per_corner, eye, min_weight)
+        return morph.combine(per_corner, cell.eye, min_weight)
 
     def static(self, points, owner=None) -> "StaticPoints":
         """Points that do not move; ``owner``: the reflector each lies on, -1 for none (see
@@ -237,8 +252,9 @@ class StaticPoints:
         return [(w, i, self.at(i)) for i, w in _corners(self.cache.locate(eye))]
 
     def morph(self, eye, min_weight: float = morph.MIN_WEIGHT) -> list[Projection]:
+        """As Cache.morph: an eye outside the grid is held at its edge."""
         per_corner = [(w, self.cache.location(i).rays, p) for w, i, p in self.corners(eye)]
-        return morph.combine(per_corner, eye, min_weight)
+        return morph.combine(per_corner, self.cache.grid.clamp(eye)[0], min_weight)
 
 
 # Work on fewer points than this stays on one thread; more is split over the cores (Embree and
@@ -287,28 +303,28 @@ def _corners(cell: CellLocation) -> list[tuple[int, float]]:
 
 
 def load_cache(path, expect_inputs: str | None = None, resident: int = 32) -> Cache:
-    """Open a built cache folder. ``expect_inputs`` (an inputs hash) makes a stale cache an error."""
+    """Open a built cache folder. ``expect_inputs`` (an inputs hash) makes a stale cache an error.
+    The manifest is checked whole (cachefile.read_manifest); each location file when it is
+    first used (cachefile.read_location)."""
     folder = Path(path)
     manifest_path = folder / cachefile.MANIFEST
-    if not manifest_path.exists():
+    if not os.path.lexists(manifest_path):
         raise CacheError(f"no cache at {folder} ({cachefile.MANIFEST} is missing): build the cache first")
-    manifest = cachefile.read_json(manifest_path)
-    try:
-        grid = Grid.from_json(manifest["grid"])
-        entries = manifest["locations"]
-        BuildSettings.from_json(manifest["settings"])
-    except (KeyError, TypeError, ValueError) as e:
-        raise CorruptCacheError(f"{manifest_path} is incomplete ({e}); rebuild the cache") from e
+    manifest = cachefile.read_manifest(manifest_path)
+    grid = Grid.from_json(manifest["grid"])
+    entries = manifest["locations"]
     if len(entries) != grid.count:
         raise CacheError(f"the cache at {folder} holds {len(entries)} of {grid.count} locations; resume the build")
     for e in entries:
         f = folder / e["file"]
         try:
-            size = os.path.getsize(f)
+            st = os.stat(f)
         except OSError:
             raise CorruptCacheError(f"cache file {f} is missing; resume the build to recreate it") from None
-        if "file_bytes" in e and size != e["file_bytes"]:
-            raise CorruptCacheError(f"cache file {f} has {size} bytes, the manifest says {e['file_bytes']}: "
+        if not stat.S_ISREG(st.st_mode):
+            raise CacheError(f"cache file {f} is not a file: remove it, then build again")
+        if st.st_size != e["file_bytes"]:
+            raise CorruptCacheError(f"cache file {f} has {st.st_size} bytes, the manifest says {e['file_bytes']}: "
                                     "it is truncated or was replaced; rebuild the cache")
     if expect_inputs is not None and expect_inputs != manifest["inputs"]:
         raise StaleCacheError(f"the cache at {folder} was built for other reflectors, sampling grid or settings; rebuild it")

@@ -8,7 +8,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import InputError
+from .errors import InputError, MemoryBudgetError
+from .settings import whole_number
+
+# Refuse a grid with more sampling locations than this outright.
+MAX_LOCATIONS = 250_000
 
 # Corner order of a cell: bit 0 = +x, bit 1 = +y, bit 2 = +z.
 CORNER_OFFSETS = np.array([[(c >> a) & 1 for a in range(3)] for c in range(8)], dtype=np.int64)
@@ -22,6 +26,8 @@ class CellLocation:
     corners: np.ndarray  # (8,) location indices, CORNER_OFFSETS order (repeated on flat axes)
     weights: np.ndarray  # (8,) trilinear weights, sum 1
     inside: bool  # False when the eye was clamped onto the grid
+    eye: np.ndarray  # (3,) the eye, clamped into the grid's box (a flat axis takes any value)
+    outside: float  # how far the eye is from the grid's box (0 inside)
 
 
 @dataclass(frozen=True, eq=False)
@@ -37,15 +43,22 @@ class Grid:
     shape: tuple[int, int, int]
 
     def __post_init__(self):
-        lo = np.asarray(self.lo, dtype=np.float64).reshape(-1)
-        hi = np.asarray(self.hi, dtype=np.float64).reshape(-1)
-        shape = tuple(int(n) for n in np.asarray(self.shape).reshape(-1))
-        if lo.shape != (3,) or hi.shape != (3,) or len(shape) != 3:
+        try:
+            lo = np.asarray(self.lo, dtype=np.float64).reshape(-1)
+            hi = np.asarray(self.hi, dtype=np.float64).reshape(-1)
+        except (TypeError, ValueError):
+            raise InputError(f"the grid box needs lo and hi as 3 numbers each, got {self.lo!r} and {self.hi!r}") from None
+        given = np.asarray(self.shape, dtype=object).reshape(-1)
+        if lo.shape != (3,) or hi.shape != (3,) or given.shape != (3,):
             raise InputError("the grid needs lo and hi as 3 numbers each and a shape of 3 node counts")
         if not (np.isfinite(lo).all() and np.isfinite(hi).all()):
             raise InputError("the grid box has NaN or infinite corners")
-        if min(shape) < 1:
-            raise InputError(f"every grid axis needs at least one node, got shape {shape}")
+        shape = tuple(whole_number(n, f"the grid's node count along {'xyz'[a]}", 1, MAX_LOCATIONS)
+                      for a, n in enumerate(given.tolist()))
+        count = math.prod(shape)
+        if count > MAX_LOCATIONS:
+            raise MemoryBudgetError(f"the grid has {count} sampling locations (shape {shape}); "
+                                    f"at most {MAX_LOCATIONS} are supported: use fewer nodes per axis")
         for a in range(3):
             if shape[a] > 1 and not hi[a] > lo[a]:
                 raise InputError(f"grid axis {'xyz'[a]} has {shape[a]} nodes but no extent (lo {lo[a]} >= hi {hi[a]})")
@@ -55,7 +68,7 @@ class Grid:
 
     @property
     def count(self) -> int:
-        return int(np.prod(self.shape))
+        return math.prod(self.shape)
 
     @property
     def spacing(self) -> np.ndarray:
@@ -82,19 +95,29 @@ class Grid:
         nx, ny, _ = self.shape
         return np.stack([index % nx, (index // nx) % ny, index // (nx * ny)], axis=-1)
 
+    def clamp(self, eye) -> tuple[np.ndarray, float]:
+        """The eye held inside the grid's box (a flat axis takes any value) and how far it was
+        outside: beyond the box the nearest cell's reflections are shown, without parallax."""
+        try:
+            eye = np.asarray(eye, dtype=np.float64).reshape(3)
+        except (TypeError, ValueError):
+            raise InputError(f"the eye must be 3 numbers, got {eye!r}") from None
+        if not np.isfinite(eye).all():
+            raise InputError(f"the eye position {eye.tolist()} is not finite")
+        held = np.where(np.asarray(self.shape) > 1, np.clip(eye, self.lo, self.hi), eye)
+        return held, float(np.linalg.norm(eye - held))
+
     def locate(self, eye) -> CellLocation:
-        """The cell that holds ``eye`` (clamped onto the grid when outside) and its weights."""
-        eye = np.asarray(eye, dtype=np.float64).reshape(3)
+        """The cell that holds ``eye`` (clamped into the grid when outside) and its weights."""
+        held, outside = self.clamp(eye)
         n = np.asarray(self.shape)
         span = np.where(n > 1, self.hi - self.lo, 1.0)
-        f = np.where(n > 1, (eye - self.lo) / span * (n - 1), 0.0)
-        tol = 1e-9 * (n - 1)
-        inside = bool(np.all((f >= -tol) & (f <= (n - 1) + tol)))
-        f = np.clip(f, 0, n - 1)
+        f = np.clip(np.where(n > 1, (held - self.lo) / span * (n - 1), 0.0), 0, n - 1)
         cell = np.minimum(np.floor(f), np.maximum(n - 2, 0)).astype(np.int64)
         frac = f - cell
         w = np.prod(np.where(CORNER_OFFSETS == 1, frac, 1 - frac), axis=1)
-        return CellLocation(tuple(int(c) for c in cell), self.corners(cell), w, inside)
+        inside = outside <= 1e-9 * max(float(np.linalg.norm(self.hi - self.lo)), 1e-300)
+        return CellLocation(tuple(int(c) for c in cell), self.corners(cell), w, inside, held, outside)
 
     def corners(self, cell) -> np.ndarray:
         """(8,) location indices of a cell's corners, CORNER_OFFSETS order."""
@@ -130,4 +153,6 @@ class Grid:
 
     @classmethod
     def from_json(cls, d: dict) -> "Grid":
+        if not isinstance(d, dict) or not {"lo", "hi", "shape"} <= set(d):
+            raise InputError(f"a grid record needs lo, hi and shape, got {d!r}"[:200])
         return cls(d["lo"], d["hi"], d["shape"])

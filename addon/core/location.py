@@ -106,7 +106,8 @@ class LocationRays:
                 if b == 1:
                     t0 = np.asarray(a[f"p{i}_t0"], np.float32)
                     start = first_hits(eye, cameras[k], t0)
-                    layer = np.where(np.isfinite(t0), layers.index((k,)), -1).astype(np.int16)
+                    own = layers.index((k,)) if (k,) in layers else -1  # none: the map saw no reflector (edge-on)
+                    layer = np.where(np.isfinite(t0), own, -1).astype(np.int16)
                 else:
                     start = np.asarray(a[f"p{i}_start"], np.float32)
                     layer = np.asarray(a[f"p{i}_layer"], np.int16)

@@ -2,11 +2,33 @@
 
 from __future__ import annotations
 
+import numbers
 from dataclasses import asdict, dataclass
 
 import numpy as np
 
 from .errors import InputError
+
+
+# What each setting allows, (least, most, unit): checked here, shown in messages and used as
+# the panel's limits, so the command line and the panel refuse the same values.
+LIMITS = {
+    "ray_map": (8, 4096, "pixels per side"),
+    "octree_depth": (1, 8, "levels"),
+    "bounces": (1, 4, "reflections"),
+    "seed_stride": (1, 16, "texels"),
+    "max_leaf_rays": (1, 4096, "rays"),
+    "max_extra_depth": (0, 4, "levels"),
+}
+
+
+def whole_number(value, what: str, least: int, most: int, unit: str = "") -> int:
+    """``value`` as an int if it is a whole number (not a float, not a bool) in least..most."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise InputError(f"{what} must be a whole number, got {value!r}")
+    if not least <= value <= most:
+        raise InputError(f"{what} must be from {least} to {most}{' ' + unit if unit else ''}, got {value}")
+    return int(value)
 
 
 @dataclass(frozen=True)
@@ -31,24 +53,22 @@ class BuildSettings:
     max_extra_depth: int = 3
 
     def __post_init__(self):
-        checks = [
-            (8 <= self.ray_map <= 4096, "ray_map must be between 8 and 4096 pixels"),
-            (1 <= self.octree_depth <= 8, "octree_depth must be between 1 and 8"),
-            (1 <= self.bounces <= 4, "bounces must be between 1 and 4"),
-            (1 <= self.seed_stride <= 16 and self.seed_stride < self.ray_map, "seed_stride must be between 1 and 16"),
-            (self.max_leaf_rays >= 1, "max_leaf_rays must be at least 1"),
-            (0 <= self.max_extra_depth <= 4, "max_extra_depth must be between 0 and 4"),
-        ]
-        for ok, message in checks:
-            if not ok:
-                raise InputError(f"{message} (settings: {self})")
+        for name, (least, most, unit) in LIMITS.items():
+            object.__setattr__(self, name, whole_number(getattr(self, name), name.replace("_", " "), least, most, unit))
+        if self.seed_stride > self.ray_map:
+            raise InputError(f"seed stride must be at most the ray map ({self.ray_map}), got {self.seed_stride}")
 
     def to_json(self) -> dict:
         return asdict(self)
 
     @classmethod
     def from_json(cls, d: dict) -> "BuildSettings":
+        if not isinstance(d, dict) or set(d) - set(LIMITS):
+            raise InputError(f"build settings must be some of {sorted(LIMITS)}, got {d!r}"[:200])
         return cls(**d)
+
+    def describe(self) -> str:
+        return f"ray map {self.ray_map}, octree depth {self.octree_depth}, {self.bounces} bounce(s)"
 
 
 def scene_box(meshes, extra_points=(), margin: float = 0.01) -> tuple[np.ndarray, np.ndarray]:
