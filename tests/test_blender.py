@@ -168,3 +168,57 @@ def test_error_map_against_cycles(bpy, tmp_path):
     px = px.reshape(120, 160, 4)
     blue = (px[..., 2] > 0.6) & (px[..., 0] < 0.3)  # mirror pixels within a pixel of Cycles
     assert blue.sum() > 500
+
+
+def test_reflectors_that_cannot_be_used_are_named(bpy, tmp_path):
+    mirror, _ = _mirror_scene(bpy, tmp_path)
+    mirror.reflmorph.reflector = False
+    empty = bpy.data.objects.new("Nothing", bpy.data.meshes.new("Nothing"))
+    bpy.context.scene.collection.objects.link(empty)
+    empty.reflmorph.reflector = True
+    with pytest.raises(RuntimeError, match="reflector 'Nothing' has no faces"):
+        bpy.ops.reflmorph.build_cache()
+    empty.reflmorph.reflector = False
+    bpy.context.scene.camera.reflmorph.reflector = True  # only a script can tag a camera
+    with pytest.raises(RuntimeError, match="'Camera' is a camera, which has no surface"):
+        bpy.ops.reflmorph.build_cache()
+    bpy.context.scene.camera.reflmorph.reflector = False
+    mirror.reflmorph.reflector = True
+    mirror.hide_viewport = True
+    with pytest.raises(RuntimeError, match="reflector 'Mirror' is hidden"):
+        bpy.ops.reflmorph.build_cache()
+
+
+def test_a_curve_is_a_reflector(bpy, tmp_path):
+    mirror, _ = _mirror_scene(bpy, tmp_path)
+    mirror.reflmorph.reflector = False
+    bpy.ops.curve.primitive_bezier_circle_add(radius=1.0, location=(0, 0, 0))
+    tube = bpy.context.active_object
+    tube.data.bevel_depth = 0.3
+    tube.reflmorph.reflector = True
+    assert bpy.ops.reflmorph.build_cache() == {"FINISHED"}
+    from addon.core import load_cache
+
+    cache = load_cache(tmp_path / "scene.reflmorph")
+    assert [r["name"] for r in cache.manifest["reflectors"]] == [tube.name] and cache.layers == [(0,)]
+
+
+def test_after_a_command_line_build_the_panel_uses_the_cache(bpy, tmp_path):
+    """Built with overrides and tags that the .blend does not hold: the cache is current (its
+    own grid and settings, its own reflectors when none is tagged), the panel says how it
+    differs, and Live Reflections starts."""
+    from addon import cli
+    from addon.blender import live, status
+
+    mirror, path = _mirror_scene(bpy, tmp_path)
+    mirror.reflmorph.reflector = False
+    bpy.ops.wm.save_mainfile()
+    assert cli.main(["build", str(path), "--reflectors", "Mirror", "--ray-map", "48", "--grid-lo", "4.8,-0.2,0.2",
+                     "--grid-hi", "5.2,0.2,0.6", "--grid-shape", "2,2,2"]) == 0
+    bpy.ops.wm.open_mainfile(filepath=str(path))  # as saved: no reflector tagged, ray map 96
+    st = status.current(bpy.context)
+    assert st.state == "differs", st.message
+    assert "using the cache's Mirror" in st.message and "ray map 96 (the cache's 48)" in st.message
+    assert bpy.ops.reflmorph.live() == {"FINISHED"}
+    assert live.session().cache.settings.ray_map == 48 and bpy.data.objects["Mirror"].reflmorph.reflector
+    live.stop(bpy.context)

@@ -131,3 +131,29 @@ def test_cell_planned_ahead_draws_as_one_planned_on_entry(tmp_path):
     fresh = render_camera(bpy.context, cache, size=(256, 256), view=ReflectionView(bpy.context, cache, path="CPU"))
     assert red(planned.colour).sum() > 50  # the ball's reflection
     assert (np.abs(planned.colour - fresh.colour).max(axis=2) > 1e-3).mean() < 1e-3
+
+
+def test_a_camera_outside_the_sampling_volume_keeps_the_reflections(tmp_path):
+    """2.4 beyond the volume the nearest cell's corners still show the ball where it is, and
+    the notice says that the reflections are approximate."""
+    from addon.blender import scene as scn
+    from addon.blender.notice import outside_text
+    from addon.blender.render import camera_matrices, render_camera
+
+    bpy = bpy_ready()
+    _sphere_scene(bpy)
+    _render(bpy, tmp_path)  # builds the cache
+    camera = bpy.context.scene.camera
+    camera.location.x = 5.25 + 2.4
+    bpy.context.view_layer.update()
+    cache = scn.open_current_cache(bpy.context)
+    assert outside_text(cache.grid, camera.location) == "outside the sampling volume by 2.4 m: reflections approximate"
+    assert outside_text(cache.grid, (5.1, 0.1, 0.3)) == ""
+    frame = render_camera(bpy.context, cache, size=SIZE)
+    view_proj, eye = camera_matrices(bpy.context.scene, camera, *SIZE, bpy.context.evaluated_depsgraph_get())
+    rays = pixel_rays(view_proj, eye, *SIZE)
+    exact = trace_reflection(*rays, ("sphere", (0, 0, 0), 1.0), [BALL]).reshape(SIZE[1], SIZE[0]) == 0
+    ours = red(frame.colour) & (frame.reflector_ids == 0)  # from here the ball itself is in view too
+    assert exact.sum() > 50
+    assert np.linalg.norm(_centroid(ours) - _centroid(exact)) <= 2.0
+    assert (ours & exact).sum() / (ours | exact).sum() >= 0.8

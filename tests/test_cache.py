@@ -1,14 +1,19 @@
 """The cache on disk: round trip, resume after a kill, stale and corrupt files, shards, no pickle."""
 
+import errno
+import gc
 import json
+import os
+import stat
+import sys
 import threading
 import zipfile
 
 import numpy as np
 import pytest
 
-from addon.core import (BuildCancelled, BuildSettings, CacheError, CorruptCacheError, Grid, StaleCacheError,
-                        build_cache, inputs_hash, load_cache, merge_shards)
+from addon.core import (BuildCancelled, BuildSettings, CacheError, CorruptCacheError, Grid, InputError,
+                        MemoryBudgetError, Mesh, StaleCacheError, build_cache, inputs_hash, load_cache, merge_shards)
 from addon.core.cachefile import location_name
 from addon.core.primitives import uv_sphere
 
@@ -178,3 +183,149 @@ def test_static_points_projected_ahead_in_the_background(tmp_path):
         for p, q in zip(ahead.at(i), on_demand.at(i)):
             assert np.array_equal(p.valid, q.valid)
             assert np.allclose(p.reflection_point[p.valid], q.reflection_point[q.valid], atol=1e-6)
+
+
+def _small(path, **kw):
+    """A quick cache (16^2 ray maps) for the tests of how builds write."""
+    return build_cache([_mirror()], [], GRID, BuildSettings(ray_map=16, seed_stride=4), path, box=BOX, workers=2, **kw)
+
+
+def test_resume_rebuilds_a_damaged_location(tmp_path):
+    _small(tmp_path / "c")
+    victim = tmp_path / "c" / location_name(2)
+    data = bytearray(victim.read_bytes())
+    data[-2000] ^= 0xFF  # inside a member's data: the meta record still reads
+    victim.write_bytes(bytes(data))
+    (tmp_path / "c" / "manifest.json").unlink()  # as after a killed build
+    starts = []
+    cache = _small(tmp_path / "c", progress=lambda d, t, e: starts.append(d))
+    assert starts[0] == GRID.count - 1  # only the damaged file is rebuilt
+    assert cache.location(2).rays.eye.tolist() == GRID.locations()[2].tolist()
+    assert victim.read_bytes() == (tmp_path / "c" / location_name(2)).read_bytes() != bytes(data)
+
+
+@pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="no FIFOs here")
+def test_a_fifo_named_like_a_cache_file_is_refused_not_opened(tmp_path):
+    os.makedirs(tmp_path / "c")
+    os.mkfifo(tmp_path / "c" / location_name(1))
+    result = []
+    worker = threading.Thread(target=lambda: result.append(_raises(lambda: _small(tmp_path / "c"))), daemon=True)
+    worker.start()
+    worker.join(60)
+    assert not worker.is_alive(), "the build hangs on a FIFO"
+    assert isinstance(result[0], CacheError) and "is a FIFO" in str(result[0])
+
+
+def _raises(fn):
+    try:
+        fn()
+    except Exception as e:  # noqa: BLE001 - returned to the test thread
+        return e
+    return None
+
+
+@pytest.mark.skipif(os.name == "nt", reason="POSIX permissions")
+def test_files_follow_the_umask(tmp_path):
+    for mask, mode in ((0o022, 0o644), (0o002, 0o664)):
+        old = os.umask(mask)
+        try:
+            _small(tmp_path / f"c{mask}")
+        finally:
+            os.umask(old)
+        modes = {stat.S_IMODE(p.stat().st_mode) for p in (tmp_path / f"c{mask}").glob("*.*") if p.name != "build.lock"}
+        assert modes == {mode}
+
+
+def test_temporaries_of_killed_builds_are_removed(tmp_path):
+    _small(tmp_path / "c")
+    for name in (".tmp_1a2b.npz", ".tmp_3c4d.json"):
+        (tmp_path / "c" / name).write_bytes(b"half a file")
+    _small(tmp_path / "c")
+    assert not list((tmp_path / "c").glob(".tmp_*"))
+
+
+def test_a_full_disk_gives_one_message(tmp_path, monkeypatch):
+    _small(tmp_path / "c")
+    for k in (3, 4, 5):
+        (tmp_path / "c" / location_name(k)).unlink()
+    unraisable = []
+    monkeypatch.setattr(sys, "unraisablehook", unraisable.append)
+
+    def full(fd):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(os, "fsync", full)
+    with pytest.raises(CacheError, match="the disk is full"):
+        _small(tmp_path / "c")
+    monkeypatch.undo()
+    gc.collect()
+    assert not unraisable and not list((tmp_path / "c").glob(".tmp_*"))
+    _small(tmp_path / "c")  # with space again, the build resumes
+
+
+def test_free_disk_is_counted_for_what_is_left(tmp_path, monkeypatch):
+    from addon.core import build
+
+    _small(tmp_path / "c")
+    (tmp_path / "c" / location_name(0)).unlink()
+    per_location = build.estimate(GRID, BuildSettings(ray_map=16, seed_stride=4), 1).disk_bytes // GRID.count
+    monkeypatch.setattr(build, "free_disk", lambda folder: 2 * per_location)
+    _small(tmp_path / "c")  # one location left: it fits
+    with pytest.raises(MemoryBudgetError, match=r"need ~\d.* on disk, \d.* is free"):
+        _small(tmp_path / "fresh")
+
+
+def test_a_location_that_sees_its_mirror_edge_on(tmp_path):
+    """A node in the plane of a flat mirror sees no reflector: an empty location, not an error."""
+    mirror = Mesh(np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0.0]]), np.array([[0, 1, 2], [0, 2, 3]]),
+                  name="flat")
+    grid = Grid([2.0, 0.0, 0.0], [2.5, 0.0, 2.0], (2, 1, 2))  # the bottom nodes lie in the mirror's plane
+    cache = build_cache([mirror], [], grid, BuildSettings(ray_map=32), tmp_path / "c", box=BOX, workers=2)
+    layers = [e["layers"] for e in cache.manifest["locations"]]
+    assert layers == [[], [], [[0]], [[0]]]
+    loaded = load_cache(tmp_path / "c")
+    assert loaded.project(np.array([[0.0, 0.0, 1.0]]), 0) == []
+    points = np.array([[-0.5, 0.1, 1.0], [-0.9, -0.2, 1.5]])
+    high = loaded.morph(points, [2.2, 0.0, 2.0])[0]  # on the top face: both corners see the mirror
+    assert high.valid.all()
+    exact = points * [1, 1, -1]  # the mirror images in z = 0
+    assert np.abs(high.virtual_point - exact).max() < 1e-3
+    low = loaded.morph(points, [2.2, 0.0, 0.4])  # 80% of the weight on corners that see nothing
+    assert not low[0].valid.any()
+
+
+def test_settings_and_paths_checked(tmp_path):
+    assert BuildSettings(ray_map=8).ray_map == 8  # the documented minimum, with the default seed stride
+    for bad in (dict(ray_map=64.0), dict(ray_map=True), dict(bounces=5), dict(octree_depth=0), dict(ray_map=5000)):
+        with pytest.raises(InputError, match="must be"):
+            BuildSettings(**bad)
+    with pytest.raises(InputError, match="whole number"):
+        Grid([0, 0, 0], [1, 1, 1], (2.5, 2, 2))
+    with pytest.raises(MemoryBudgetError, match="sampling locations"):
+        Grid([0, 0, 0], [1, 1, 1], (2000, 2000, 2000))
+    with pytest.raises(InputError, match="from 1 to"):
+        Grid([0, 0, 0], [1, 1, 1], (10 ** 9, 10 ** 9, 10 ** 9))  # its product would overflow int64
+    with pytest.raises(CacheError, match="empty"):
+        _small("")
+    cache = _small(tmp_path / "c")
+    with pytest.raises(InputError, match="not finite"):
+        cache.morph(_points()[:5], [np.nan, 0, 0])
+
+
+def test_an_eye_outside_the_grid_uses_the_nearest_cell(tmp_path):
+    cache = _small(tmp_path / "c")
+    P = _points()[:500]
+    outside = np.array([3.0 + 2.4, 0.2, 0.25])  # 2.4 beyond the grid's +x face
+    cell = cache.locate(outside)
+    assert not cell.inside and abs(cell.outside - 2.4) < 1e-9
+    assert cell.cell == cache.locate([3.0, 0.2, 0.25]).cell
+    (far,) = cache.morph(P, outside)
+    assert far.valid.mean() > 0.5
+    # The ball's exact reflections from there, within a few of the 16^2 map's pixels.
+    from validation.exact import sphere_reflection
+
+    A, ok = sphere_reflection((0, 0, 0), 1.0, outside, P)
+    seen = far.valid & ok
+    to = lambda X: (X - outside) / np.linalg.norm(X - outside, axis=1, keepdims=True)  # noqa: E731
+    angle = np.arccos(np.clip(np.einsum("ij,ij->i", to(far.virtual_point[seen]), to(A[seen])), -1, 1))
+    assert np.median(angle) < 2 * cache.location(0).rays.cameras[0].pixel_angle

@@ -88,6 +88,8 @@ def _check_build_args(args):
     checks: Blender's property limits would clamp them)."""
     BuildSettings(**_settings_given(args))
     _grid_given(args)
+    if args.out is not None and not args.out.strip():
+        raise InputError("--out is empty: name the cache folder, or leave --out out for the default")
 
 
 def run(args) -> str:
@@ -106,7 +108,7 @@ def build(context, args) -> str:
     if args.reflectors:
         _tag_reflectors(context, args.reflectors)
     inputs = scn.build_inputs(context, _grid_given(args), settings)
-    path = Path(args.out) if args.out else scn.cache_path()
+    path = Path(args.out) if args.out is not None else scn.cache_path()
     n = inputs.grid.count
     print(f"building {n} locations ({', '.join(m.name for m in inputs.reflectors)}) into {path}")
     cache = build_cache(inputs.reflectors, [], inputs.grid, inputs.settings, path, workers=args.workers,

@@ -10,6 +10,7 @@ import bpy
 import numpy as np
 
 from ..core import BuildSettings, Grid, InputError, Mesh, ReflMorphError, StaleCacheError, load_cache, scene_box
+from ..core.mesh import with_area
 from ..core.reflected import ReflectedMesh
 
 # Objects with a surface: meshes, and what Blender converts to one (evaluated, ``to_mesh``).
@@ -34,8 +35,9 @@ def diffuse_objects(context) -> list:
 def why_not_reflector(ob) -> str:
     """Why an object cannot be a reflector ("" if it can)."""
     if ob.type not in GEOMETRY_TYPES:
-        return (f"'{ob.name}' is a {ob.type.lower().replace('_', ' ')}, which has no surface to reflect: only meshes, "
-                "curves, surfaces, metaballs and text can be reflectors")
+        kind = ob.type.lower().replace("_", " ")
+        return (f"'{ob.name}' is {'an' if kind[0] in 'aeiou' else 'a'} {kind}, which has no surface to reflect: only "
+                "meshes, curves, surfaces, metaballs and text can be reflectors")
     if not ob.visible_get():
         return f"reflector '{ob.name}' is hidden: show it (or untick Reflector)"
     return ""
@@ -104,10 +106,13 @@ def reflector_meshes(context, depsgraph=None, objects=None) -> list[Mesh]:
     out = []
     for ob in objects:
         d = mesh_data(ob, depsgraph)
-        if len(d.triangles) == 0:
+        keep = np.ones(len(d.triangles), bool)
+        if ob.type != "MESH":  # Blender's conversion of text and curves leaves slivers the user cannot edit away
+            keep = with_area(d.positions, d.triangles)
+        if not keep.any():
             hint = "" if ob.type == "MESH" else f" (a {ob.type.lower()}: give it a bevel, extrusion or fill)"
             raise InputError(f"reflector '{ob.name}' has no faces{hint}")
-        out.append(Mesh(d.positions, d.triangles, d.corner_normals, ob.name))
+        out.append(Mesh(d.positions, d.triangles[keep], d.corner_normals[keep], ob.name))
     if not out:
         raise InputError("no reflector: tick Reflector in a mesh's Object properties (Reflection Morphing panel)")
     return out

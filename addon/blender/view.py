@@ -147,9 +147,7 @@ class ReflectionView:
         self._drawers()
 
     def items(self, eye, objects) -> list:
-        """Draw items for ``eye``; ``objects`` maps names to objects (for moving ones' matrices).
-        An eye outside the sampling volume is held at its edge: the nearest cell's reflections."""
-        eye = self.cache.grid.clamp(eye)[0]
+        """Draw items for ``eye``; ``objects`` maps names to objects (for moving ones' matrices)."""
         if self.path == "GPU":
             meshes = [(self.gpu_static, np.eye(4), self.static_geometry)]
             for name, gmesh in self.gpu_meshes.items():

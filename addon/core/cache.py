@@ -168,13 +168,12 @@ class Cache:
 
     def morph(self, points, eye, min_weight: float = morph.MIN_WEIGHT) -> list[Projection]:
         """The reflections of (moving) points seen from ``eye``: projected at the eye's cell's
-        corners (heaviest first) and blended. An eye outside the grid is held at its edge
-        (Grid.clamp): the nearest cell's reflections, without parallax beyond it."""
-        cell = self.locate(eye)
-        corners = _corners(cell)
+        corners (heaviest first) and blended. An eye outside the grid uses the nearest cell,
+        its corners' eye derivatives carrying the parallax on (Grid.locate)."""
+        corners = _corners(self.locate(eye))
         per_location = self.project_at(points, [i for i, _ in corners])
         per_corner = [(w, self.location(i).rays, p) for (i, w), p in zip(corners, per_location)]
-        return morph.combine(per_corner, cell.eye, min_weight)
+        return morph.combine(per_corner, eye, min_weight)
 
     def static(self, points, owner=None) -> "StaticPoints":
         """Points that do not move; ``owner``: the reflector each lies on, -1 for none (see
@@ -252,9 +251,8 @@ class StaticPoints:
         return [(w, i, self.at(i)) for i, w in _corners(self.cache.locate(eye))]
 
     def morph(self, eye, min_weight: float = morph.MIN_WEIGHT) -> list[Projection]:
-        """As Cache.morph: an eye outside the grid is held at its edge."""
         per_corner = [(w, self.cache.location(i).rays, p) for w, i, p in self.corners(eye)]
-        return morph.combine(per_corner, self.cache.grid.clamp(eye)[0], min_weight)
+        return morph.combine(per_corner, eye, min_weight)
 
 
 # Work on fewer points than this stays on one thread; more is split over the cores (Embree and

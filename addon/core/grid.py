@@ -26,7 +26,6 @@ class CellLocation:
     corners: np.ndarray  # (8,) location indices, CORNER_OFFSETS order (repeated on flat axes)
     weights: np.ndarray  # (8,) trilinear weights, sum 1
     inside: bool  # False when the eye was clamped onto the grid
-    eye: np.ndarray  # (3,) the eye, clamped into the grid's box (a flat axis takes any value)
     outside: float  # how far the eye is from the grid's box (0 inside)
 
 
@@ -95,29 +94,29 @@ class Grid:
         nx, ny, _ = self.shape
         return np.stack([index % nx, (index // nx) % ny, index // (nx * ny)], axis=-1)
 
-    def clamp(self, eye) -> tuple[np.ndarray, float]:
-        """The eye held inside the grid's box (a flat axis takes any value) and how far it was
-        outside: beyond the box the nearest cell's reflections are shown, without parallax."""
+    def locate(self, eye) -> CellLocation:
+        """The cell that holds ``eye`` and its weights; an eye outside the grid gets the nearest
+        cell, weighted at the nearest point of the grid's box (a flat axis takes any value).
+        Morphing from there carries the parallax on with the corners' eye derivatives: with the
+        eye held at the box instead, the reflections in a unit sphere seen from 2.5 beyond a
+        0.4-wide grid were 4-10 times further off (1080p median: 11 px against 1 px straight
+        out, 107 against 24 px above)."""
         try:
             eye = np.asarray(eye, dtype=np.float64).reshape(3)
         except (TypeError, ValueError):
             raise InputError(f"the eye must be 3 numbers, got {eye!r}") from None
         if not np.isfinite(eye).all():
             raise InputError(f"the eye position {eye.tolist()} is not finite")
-        held = np.where(np.asarray(self.shape) > 1, np.clip(eye, self.lo, self.hi), eye)
-        return held, float(np.linalg.norm(eye - held))
-
-    def locate(self, eye) -> CellLocation:
-        """The cell that holds ``eye`` (clamped into the grid when outside) and its weights."""
-        held, outside = self.clamp(eye)
         n = np.asarray(self.shape)
+        held = np.where(n > 1, np.clip(eye, self.lo, self.hi), eye)
+        outside = float(np.linalg.norm(eye - held))
         span = np.where(n > 1, self.hi - self.lo, 1.0)
         f = np.clip(np.where(n > 1, (held - self.lo) / span * (n - 1), 0.0), 0, n - 1)
         cell = np.minimum(np.floor(f), np.maximum(n - 2, 0)).astype(np.int64)
         frac = f - cell
         w = np.prod(np.where(CORNER_OFFSETS == 1, frac, 1 - frac), axis=1)
         inside = outside <= 1e-9 * max(float(np.linalg.norm(self.hi - self.lo)), 1e-300)
-        return CellLocation(tuple(int(c) for c in cell), self.corners(cell), w, inside, held, outside)
+        return CellLocation(tuple(int(c) for c in cell), self.corners(cell), w, inside, outside)
 
     def corners(self, cell) -> np.ndarray:
         """(8,) location indices of a cell's corners, CORNER_OFFSETS order."""

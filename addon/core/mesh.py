@@ -43,10 +43,8 @@ class Mesh:
         if t.min() < 0 or t.max() >= len(v):
             raise InputError(f"{label}: a triangle refers to a vertex that does not exist")
         t = t.astype(np.int32)
-        face_n = np.cross(v[t[:, 1]] - v[t[:, 0]], v[t[:, 2]] - v[t[:, 0]])
-        area2 = np.linalg.norm(face_n, axis=1)
-        size = max(float(np.ptp(v, axis=0).max()), 1e-30)
-        degenerate = area2 <= _DEGENERATE_AREA * size * size
+        face_n, area2 = _faces(v, t)
+        degenerate = area2 <= _least_area2(v)
         if degenerate.any():
             raise InputError(
                 f"{label} has {int(degenerate.sum())} degenerate (zero-area) triangles, e.g. #{int(np.argmax(degenerate))}; "
@@ -94,3 +92,20 @@ class Mesh:
         for a in (self.vertices, self.triangles, self._corner_normals):
             h.update(np.ascontiguousarray(a).tobytes())
         return h.hexdigest()
+
+
+def with_area(vertices, triangles) -> np.ndarray:
+    """(T,) bool: triangles with a usable normal (not degenerate)."""
+    v = np.asarray(vertices, np.float64)
+    return _faces(v, np.asarray(triangles))[1] > _least_area2(v)
+
+
+def _faces(v, t):
+    """Unnormalised face normals and their lengths (twice the areas)."""
+    n = np.cross(v[t[:, 1]] - v[t[:, 0]], v[t[:, 2]] - v[t[:, 0]])
+    return n, np.linalg.norm(n, axis=1)
+
+
+def _least_area2(v) -> float:
+    size = max(float(np.ptp(v, axis=0).max()), 1e-30) if len(v) else 1.0
+    return _DEGENERATE_AREA * size * size
