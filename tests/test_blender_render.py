@@ -157,3 +157,35 @@ def test_a_camera_outside_the_sampling_volume_keeps_the_reflections(tmp_path):
     assert exact.sum() > 50
     assert np.linalg.norm(_centroid(ours) - _centroid(exact)) <= 2.0
     assert (ours & exact).sum() / (ours | exact).sum() >= 0.8
+
+
+def test_sampling_locations_edge_on_to_a_mirror(tmp_path):
+    """The volume's lower nodes lie in a planar mirror's plane: they see no reflector (empty
+    locations). Above them both paths draw the ball where it is; near them, where most of the
+    weight is on corners that see nothing, nothing is drawn."""
+    from addon.blender import scene as scn
+    from addon.blender.render import camera_matrices, render_camera
+    from addon.blender.view import ReflectionView
+
+    bpy = bpy_ready()
+    bpy.ops.mesh.primitive_plane_add(size=2.0, location=(0, 0, 0))
+    bpy.context.active_object.reflmorph.reflector = True
+    ball = ((-0.8, 0.0, 0.4), 0.2)
+    add_sphere(bpy, "Ball", *ball, (1, 0, 0, 1))
+    camera = add_camera(bpy, (2.2, 0.0, 0.45), (0, 0, 0))
+    add_volume(bpy, (2.25, 0.0, 0.25), 0.25, (2, 2, 2))
+    _render(bpy, tmp_path)
+    cache = scn.open_current_cache(bpy.context)
+    assert [e["layers"] for e in cache.manifest["locations"]][:4] == [[]] * 4
+    size = (256, 192)
+    view_proj, eye = camera_matrices(bpy.context.scene, camera, *size, bpy.context.evaluated_depsgraph_get())
+    exact = trace_reflection(*pixel_rays(view_proj, eye, *size), ("rect", (0, 0, 0), (0, 0, 1), (1, 0, 0), (0, 1, 0)),
+                             [ball]).reshape(size[1], size[0]) == 0
+    for path in ("GPU", "CPU"):
+        frame = render_camera(bpy.context, cache, size=size, view=ReflectionView(bpy.context, cache, path=path))
+        ours = red(frame.colour) & (frame.reflector_ids == 0)
+        assert (ours & exact).sum() / (ours | exact).sum() >= 0.8, path
+    camera.location.z = 0.1
+    bpy.context.view_layer.update()
+    frame = render_camera(bpy.context, cache, size=size)
+    assert not (red(frame.colour) & (frame.reflector_ids == 0)).any()

@@ -97,12 +97,11 @@ def reflector_meshes(context, depsgraph=None, objects=None) -> list[Mesh]:
     the problem when there is none to use."""
     depsgraph = depsgraph or context.evaluated_depsgraph_get()
     if objects is None:
-        tagged = sorted((ob for ob in context.view_layer.objects if ob.reflmorph.reflector), key=lambda ob: ob.name)
-        for ob in tagged:  # a camera or light tagged by a script is an error; a hidden mirror, when it is the last
-            if ob.type not in GEOMETRY_TYPES or not reflector_objects(context):
-                if why_not_reflector(ob):
-                    raise InputError(why_not_reflector(ob))
         objects = reflector_objects(context)
+        # A camera or light tagged (by a script) is an error; a hidden mirror when no other is left.
+        for ob in sorted(context.view_layer.objects, key=lambda ob: (ob.type in GEOMETRY_TYPES, ob.name)):
+            if ob.reflmorph.reflector and why_not_reflector(ob) and (ob.type not in GEOMETRY_TYPES or not objects):
+                raise InputError(why_not_reflector(ob))
     out = []
     for ob in objects:
         d = mesh_data(ob, depsgraph)
@@ -210,14 +209,15 @@ def open_current_cache(context, path=None):
     return cache
 
 
-def check_current(context, cache):
+def check_current(context, cache) -> str:
     """StaleCacheError, saying what changed, unless the cache holds this scene's reflectors
-    (the tagged ones, else the cache's: current_reflectors). The cache's own grid and settings
-    are used, whatever the panel says (see panel_differences)."""
-    objects, _ = current_reflectors(context, cache)
+    (the tagged ones, else the cache's: current_reflectors, whose note it returns). The cache's
+    own grid and settings are used, whatever the panel says (see panel_differences)."""
+    objects, note = current_reflectors(context, cache)
     changed = cache.differences(reflector_meshes(context, objects=objects))
     if changed:
         raise StaleCacheError("the cache is stale (" + "; ".join(changed) + "): rebuild it")
+    return note
 
 
 def panel_differences(context, cache) -> list[str]:

@@ -53,8 +53,7 @@ def _compute(context) -> CacheStatus:
         return CacheStatus("incomplete" if "resume" in str(e) else "invalid", str(e), str(path))
     n, mb = cache.grid.count, cache.stats["bytes_per_location"] * cache.grid.count / 1e6
     try:
-        scn.check_current(context, cache)
-        _, note = scn.current_reflectors(context, cache)
+        note = scn.check_current(context, cache)
     except StaleCacheError as e:
         return CacheStatus("stale", str(e), str(path), n, mb)
     except ReflMorphError as e:

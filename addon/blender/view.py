@@ -45,7 +45,7 @@ def refined(cache, mesh: ReflectedMesh) -> ReflectedMesh:
 
     def views(points, attributes):
         owner = np.rint(attributes["owner"][:, 0]).astype(np.int64)  # a mirror's own points are no reflection of it
-        return map_views(cache.project_at(points, probes, owner), layers)
+        return map_views(cache.project_at(points, probes, owner), layers, len(points))
 
     diagonal = float(np.linalg.norm(cache.box[1] - cache.box[0]))
     return subdivide(mesh, views, max_edge=diagonal / 48, min_edge=diagonal * MIN_EDGE_SHARE)

@@ -11,7 +11,7 @@ import os
 import threading
 import time
 from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
@@ -184,7 +184,7 @@ def build_cache(reflectors: list[Mesh], occluders: list[Mesh] | None = None, gri
         cachefile.remove_temporaries(folder)
         todo = [k for k in range(grid.count) if shard is None or k % shard[1] == shard[0]]
         sizes = {"W": settings.ray_map, "C": len(reflectors), "B": settings.bounces}
-        stats = _kept(folder, todo, Identity(0, digest, None, box, sizes), grid)
+        stats = _kept(folder, todo, digest, box, sizes, grid)
         pending = [k for k in todo if k not in stats]
         _check_disk(folder, est.disk_bytes // grid.count * len(pending))
         cancelled = _build(_Scene(reflectors, box, settings), folder, grid, digest, pending, stats, len(todo),
@@ -198,7 +198,7 @@ def build_cache(reflectors: list[Mesh], occluders: list[Mesh] | None = None, gri
     return None if shard else load_cache(folder)
 
 
-def _kept(folder, todo, build: Identity, grid: Grid) -> dict[int, dict]:
+def _kept(folder, todo, digest, box, sizes, grid: Grid) -> dict[int, dict]:
     """Stats of the locations a resumed build keeps: their files are whole, valid and of these
     inputs (checked as a load checks them). Anything else is rebuilt."""
     kept = {}
@@ -208,7 +208,7 @@ def _kept(folder, todo, build: Identity, grid: Grid) -> dict[int, dict]:
         if not os.path.lexists(path):
             continue
         try:
-            _, meta, (size, sha) = cachefile.read_location(path, replace(build, index=k, node=nodes[k]))
+            _, meta, (size, sha) = cachefile.read_location(path, Identity(k, digest, nodes[k], box, sizes))
         except CorruptCacheError:
             continue
         kept[k] = {**meta["stats"], "file_bytes": size, "sha256": sha, "seconds": None}

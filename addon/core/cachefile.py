@@ -167,8 +167,8 @@ def open_regular(path, what: str = "cache file"):
     return os.fdopen(fd, "rb")
 
 
-def read_json(path, spec=None, most: int = schema.MAX_MANIFEST_BYTES) -> dict:
-    """A manifest (or shard manifest): format, version and, with ``spec``, every field checked."""
+def read_json(path, most: int = schema.MAX_MANIFEST_BYTES) -> dict:
+    """A manifest's record, of this format and version (read_manifest checks its fields)."""
     path = Path(path)
     with open_regular(path, "manifest") as f:
         size = os.fstat(f.fileno()).st_size
@@ -182,13 +182,8 @@ def read_json(path, spec=None, most: int = schema.MAX_MANIFEST_BYTES) -> dict:
     if not isinstance(record, dict) or record.get("format") != FORMAT:
         raise CorruptCacheError(f"{path} is not a Reflection Morphing cache manifest")
     if record.get("version") != VERSION:
-        raise CorruptCacheError(f"{path} has cache format version {schema._show(record.get('version'))}, this add-on "
+        raise CorruptCacheError(f"{path} has cache format version {schema.show(record.get('version'))}, this add-on "
                                 f"reads version {VERSION}; rebuild the cache")
-    if spec is not None:
-        try:
-            schema.check_json(record, spec)
-        except CorruptCacheError as e:
-            raise CorruptCacheError(f"{path}: {e}; rebuild the cache") from None
     return record
 
 
@@ -200,12 +195,13 @@ def read_manifest(path, shard: tuple[int, int] | None = None) -> dict:
     from .settings import BuildSettings, check_box
 
     path = Path(path)
-    m = read_json(path, schema.MANIFEST)
+    m = read_json(path)
     try:
+        schema.check_json(m, schema.MANIFEST)
         grid = Grid.from_json(m["grid"])
         settings = BuildSettings.from_json(m["settings"])
         check_box(*m["box"])
-    except InputError as e:
+    except (CorruptCacheError, InputError) as e:
         raise CorruptCacheError(f"{path}: {e}; rebuild the cache") from None
     if inputs_digest(m["grid"], m["settings"], m["box"], [r["digest"] for r in m["reflectors"]]) != m["inputs"]:
         raise CorruptCacheError(f"{path} was edited: its grid, settings, box or reflectors do not match its inputs "
@@ -223,7 +219,7 @@ def read_manifest(path, shard: tuple[int, int] | None = None) -> dict:
     n_reflectors = len(m["reflectors"])
     for e in m["locations"]:
         if e["file"] != location_name(e["index"]):
-            raise CorruptCacheError(f"{path}: location {e['index']} names the file {schema._show(e['file'])}, expected "
+            raise CorruptCacheError(f"{path}: location {e['index']} names the file {schema.show(e['file'])}, expected "
                                     f"{location_name(e['index'])}; rebuild the cache")
         if any(max(l) >= n_reflectors or len(l) > settings.bounces for l in e["layers"]):
             raise CorruptCacheError(f"{path}: location {e['index']} lists layers of reflectors or bounces the cache "

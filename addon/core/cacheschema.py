@@ -56,9 +56,9 @@ class Int:
 
     def check(self, v, where):
         if not isinstance(v, int) or isinstance(v, bool):
-            _bad(where, f"must be a whole number, got {_show(v)}")
+            _bad(where, f"must be a whole number, got {show(v)}")
         if not self.lo <= v <= self.hi:
-            _bad(where, f"must be between {self.lo} and {self.hi}, got {_show(v)}")
+            _bad(where, f"must be between {self.lo} and {self.hi}, got {show(v)}")
 
 
 @dataclass(frozen=True)
@@ -67,10 +67,10 @@ class Num:
     hi: float = math.inf
 
     def check(self, v, where):
-        if not isinstance(v, (int, float)) or isinstance(v, bool):
-            _bad(where, f"must be a number, got {_show(v)}")
+        if not isinstance(v, (int, float)) or isinstance(v, bool) or (isinstance(v, int) and abs(v) > MAX_COUNT):
+            _bad(where, f"must be a number, got {show(v)}")
         if not (math.isfinite(v) and self.lo <= v <= self.hi):
-            _bad(where, f"must be a finite number from {self.lo} to {self.hi}, got {_show(v)}")
+            _bad(where, f"must be a finite number from {self.lo} to {self.hi}, got {show(v)}")
 
 
 @dataclass(frozen=True)
@@ -80,9 +80,9 @@ class Text:
 
     def check(self, v, where):
         if not isinstance(v, str) or len(v) > self.most:
-            _bad(where, f"must be a text of at most {self.most} characters, got {_show(v)}")
+            _bad(where, f"must be a text of at most {self.most} characters, got {show(v)}")
         if self.pattern is not None and not self.pattern.fullmatch(v):
-            _bad(where, f"is malformed ({_show(v)})")
+            _bad(where, f"is malformed ({show(v)})")
 
 
 @dataclass(frozen=True)
@@ -93,7 +93,7 @@ class Seq:
 
     def check(self, v, where):
         if not isinstance(v, list) or not self.least <= len(v) <= self.most:
-            _bad(where, f"must be a list of {self.least} to {self.most} items, got {_show(v)}")
+            _bad(where, f"must be a list of {self.least} to {self.most} items, got {show(v)}")
         for i, x in enumerate(v):
             check_json(x, self.item, f"{where}[{i}]")
 
@@ -112,7 +112,7 @@ def check_json(value, spec, where: str = ""):
     ignored), or one of the classes above."""
     if isinstance(spec, dict):
         if not isinstance(value, dict):
-            _bad(where, f"must be an object, got {_show(value)}")
+            _bad(where, f"must be an object, got {show(value)}")
         for key, sub in spec.items():
             if key not in value:
                 _bad(f"{where}.{key}".lstrip("."), "is missing")
@@ -173,7 +173,8 @@ def _no_constant(name):
     raise ValueError(f"{name} is not a number JSON allows")
 
 
-def _show(v) -> str:
+def show(v) -> str:
+    """A value, shortened for a message."""
     text = repr(v)
     return text if len(text) <= 40 else text[:37] + "..."
 
@@ -284,9 +285,9 @@ class LocationReader:
 def _meta(a, loc: LocationReader, member, plane):
     record = parse_json(str(a).encode("utf-8"), f"cache file {loc.name}: {member}")
     try:
-        check_json(record, META, member)
+        check_json(record, META)
     except CorruptCacheError as e:
-        loc.bad(member, str(e)[len(member) + 1:])
+        loc.bad(member, str(e))
     if record["inputs"] != loc.inputs:
         raise CorruptCacheError(f"cache file {loc.name} belongs to another build; rebuild the cache")
     if record["index"] != loc.index:

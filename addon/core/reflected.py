@@ -123,11 +123,11 @@ def _split(T, m):
     return np.concatenate(out), np.concatenate(parent)
 
 
-def map_views(per_location, layers) -> tuple[np.ndarray, np.ndarray]:
-    """Projections at some locations (one list per location) as subdivide's views: pixel
-    coordinates (n, K, 2) and ray spacing (n, K), K = locations x layers, NaN where unseen (or
-    where the location has no such layer)."""
-    n = len(per_location[0][0].valid)
+def map_views(per_location, layers, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Projections of n points at some locations (one list per location, empty where the
+    location sees no reflector) as subdivide's views: pixel coordinates (n, K, 2) and ray
+    spacing (n, K), K = locations x layers, NaN where unseen (or where the location has no such
+    layer)."""
     pixel = np.full((n, len(per_location), len(layers), 2), np.nan, np.float32)
     spacing = np.full((n, len(per_location), len(layers)), np.nan, np.float32)
     for k, projections in enumerate(per_location):

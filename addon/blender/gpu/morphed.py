@@ -47,7 +47,7 @@ class Geometry:
 def corner_texels(projections_by_corner: list) -> np.ndarray:
     """(N * 8 * 4, 4) float32 texels: per vertex, per corner (A.xyz, path after), (path gradient,
     J00), (J01, J02, J10, J11), (J12, J20, J21, J22); path after = -1 where not seen."""
-    n = len(projections_by_corner[0][1].valid)
+    n = next(len(p.valid) for _, p in projections_by_corner if p is not None)  # a corner may not see the layer
     out = np.zeros((n, 8, 4, 4), np.float32)
     out[:, :, 0, 3] = -1.0
     for c, (location, p) in enumerate(projections_by_corner):
