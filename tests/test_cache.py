@@ -329,3 +329,13 @@ def test_an_eye_outside_the_grid_uses_the_nearest_cell(tmp_path):
     to = lambda X: (X - outside) / np.linalg.norm(X - outside, axis=1, keepdims=True)  # noqa: E731
     angle = np.arccos(np.clip(np.einsum("ij,ij->i", to(far.virtual_point[seen]), to(A[seen])), -1, 1))
     assert np.median(angle) < 2 * cache.location(0).rays.cameras[0].pixel_angle
+
+
+@pytest.mark.skipif(os.name == "nt", reason="Windows does not sync folders")
+def test_renames_are_made_durable(tmp_path, monkeypatch):
+    synced = []
+    real = os.fsync
+    monkeypatch.setattr(os, "fsync", lambda fd: (synced.append(stat.S_ISDIR(os.fstat(fd).st_mode)), real(fd)))
+    _small(tmp_path / "c")
+    files = GRID.count + 1  # the locations and the manifest
+    assert synced.count(False) == files and synced.count(True) == files  # each file, then its folder

@@ -18,6 +18,7 @@ class BuildJob:
         self.cancel = threading.Event()
         self.done = self.total = 0
         self.eta = math.nan
+        self.waiting = ""  # while another build of the same cache holds the folder
         self.cache = None
         self.error: Exception | None = None
         self.cancelled = False
@@ -30,13 +31,16 @@ class BuildJob:
         return self
 
     def _progress(self, done, total, eta):
-        self.done, self.total, self.eta = done, total, eta
+        self.done, self.total, self.eta, self.waiting = done, total, eta, ""
+
+    def _notice(self, text):
+        self.waiting = text
 
     def _run(self):
         i = self.inputs
         try:
             self.cache = build_cache(i.reflectors, [], i.grid, i.settings, self.path, workers=self.workers,
-                                     progress=self._progress, cancel=self.cancel, box=i.box)
+                                     progress=self._progress, cancel=self.cancel, box=i.box, notice=self._notice)
         except BuildCancelled:
             self.cancelled = True
         except Exception as e:  # reported by the operator on the main thread

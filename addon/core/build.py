@@ -19,7 +19,7 @@ import numpy as np
 
 from . import cachefile
 from .buildlock import BuildLock
-from .cacheschema import Identity
+from .cacheschema import Identity, known_sizes
 from .errors import BuildCancelled, CorruptCacheError, InputError, MemoryBudgetError
 from .grid import Grid
 from .mesh import Mesh
@@ -183,8 +183,7 @@ def build_cache(reflectors: list[Mesh], occluders: list[Mesh] | None = None, gri
     with BuildLock(folder, digest, describe, cancel, notice):
         cachefile.remove_temporaries(folder)
         todo = [k for k in range(grid.count) if shard is None or k % shard[1] == shard[0]]
-        sizes = {"W": settings.ray_map, "C": len(reflectors), "B": settings.bounces}
-        stats = _kept(folder, todo, digest, box, sizes, grid)
+        stats = _kept(folder, todo, digest, box, known_sizes(settings, len(reflectors)), grid)
         pending = [k for k in todo if k not in stats]
         _check_disk(folder, est.disk_bytes // grid.count * len(pending))
         cancelled = _build(_Scene(reflectors, box, settings), folder, grid, digest, pending, stats, len(todo),

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from . import cachefile, morph
-from .cacheschema import Identity
+from .cacheschema import Identity, known_sizes
 from .errors import CacheError, CorruptCacheError, MemoryBudgetError, StaleCacheError
 from .grid import CellLocation, Grid
 from .location import LocationRays
@@ -36,7 +36,7 @@ class Cache:
         self.settings = BuildSettings.from_json(manifest["settings"])
         self.box = tuple(np.asarray(b, np.float64) for b in manifest["box"])
         self.inputs_hash = manifest["inputs"]
-        self.sizes = {"W": self.settings.ray_map, "C": len(manifest["reflectors"]), "B": self.settings.bounces}
+        self.sizes = known_sizes(self.settings, len(manifest["reflectors"]))
         self.resident = resident
         self._loaded: OrderedDict[int, LocationProjector] = OrderedDict()
         self._lock = threading.Lock()

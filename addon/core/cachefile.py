@@ -292,7 +292,7 @@ def _members(z: zipfile.ZipFile, loc: schema.LocationReader, file_size: int):
                 if fortran or not schema.dtype_allowed(row, dtype):
                     loc.bad(name, f"has data type {dtype}{' (Fortran order)' if fortran else ''}, expected "
                                   f"{' or '.join(str(d) for d in row.dtypes)}")
-                count = loc.shape_limit(row, name, shape)
+                count = loc.check_shape(row, name, shape)
                 nbytes = count * dtype.itemsize
                 if f.tell() + nbytes != info.file_size:
                     loc.bad(name, f"holds {info.file_size - f.tell()} bytes of data, its shape {shape} needs {nbytes}")

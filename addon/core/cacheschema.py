@@ -199,8 +199,9 @@ class Member:
     ``name``: with ``{i}`` for one member per plane; ``planes`` then says which planes: "first"
     (bounce 1), "later" (bounce > 1) or "all". ``shape``: ints or size names; a name not known
     yet is defined by this member, bounded by ``most`` (a function of the sizes; None: by the
-    file). ``finite``: "all" values, only where the plane's texel is "valid", or "all or NaN".
-    ``check(array, loc)``: the member's values and relations, may record sizes in loc.sizes."""
+    file). ``finite``: "all" values finite, only where the plane's texel is "valid", or each
+    finite or "nan" (no ray). ``check(array, reader, member, plane)``: the member's values and
+    relations; it may record sizes in reader.sizes."""
 
     name: str
     dtypes: tuple
@@ -209,6 +210,11 @@ class Member:
     finite: str = ""
     most: dict | None = None
     check: Callable | None = None
+
+
+def known_sizes(settings, n_reflectors: int) -> dict[str, int]:
+    """The sizes a location file's shapes start from (W, C, B): the cache's, not the file's."""
+    return {"W": settings.ray_map, "C": n_reflectors, "B": settings.bounces}
 
 
 @dataclass(frozen=True)
@@ -249,8 +255,9 @@ class LocationReader:
         pick = {"first": lambda b: b == 1, "later": lambda b: b > 1, "all": lambda b: True}[m.planes]
         return [(m.name.format(i=i), i) for i, (_, b) in enumerate(self.keys) if pick(b)]
 
-    def shape_limit(self, m: Member, member: str, shape: tuple) -> int | None:
-        """Check a header's shape against the row; returns the bytes it may hold at most."""
+    def check_shape(self, m: Member, member: str, shape: tuple) -> int:
+        """Check a header's shape against the row (recording the sizes it defines); returns
+        its number of values."""
         if len(shape) != len(m.shape):
             self.bad(member, f"has {len(shape)} dimensions, expected {len(m.shape)} {m.shape}")
         new = {}
