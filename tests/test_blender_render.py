@@ -16,12 +16,16 @@ def _render(bpy, tmp_path):
     from addon.blender.render import camera_matrices, render_camera
     from addon.core import load_cache
 
-    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "render.blend"))
-    assert bpy.ops.reflmorph.build_cache() == {"FINISHED"}
+    _build(bpy, tmp_path)
     frame = render_camera(bpy.context, load_cache(scn.cache_path()), size=SIZE)
     view_proj, eye = camera_matrices(bpy.context.scene, bpy.context.scene.camera, *SIZE,
                                      bpy.context.evaluated_depsgraph_get())
     return frame, pixel_rays(view_proj, eye, *SIZE)
+
+
+def _build(bpy, tmp_path):
+    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "render.blend"))
+    assert bpy.ops.reflmorph.build_cache() == {"FINISHED"}
 
 
 def _sphere_scene(bpy):
@@ -142,7 +146,7 @@ def test_a_camera_outside_the_sampling_volume_keeps_the_reflections(tmp_path):
 
     bpy = bpy_ready()
     _sphere_scene(bpy)
-    _render(bpy, tmp_path)  # builds the cache
+    _build(bpy, tmp_path)
     camera = bpy.context.scene.camera
     camera.location.x = 5.25 + 2.4
     bpy.context.view_layer.update()
@@ -174,7 +178,7 @@ def test_sampling_locations_edge_on_to_a_mirror(tmp_path):
     add_sphere(bpy, "Ball", *ball, (1, 0, 0, 1))
     camera = add_camera(bpy, (2.2, 0.0, 0.45), (0, 0, 0))
     add_volume(bpy, (2.25, 0.0, 0.25), 0.25, (2, 2, 2))
-    _render(bpy, tmp_path)
+    _build(bpy, tmp_path)
     cache = scn.open_current_cache(bpy.context)
     assert [e["layers"] for e in cache.manifest["locations"]][:4] == [[]] * 4
     size = (256, 192)
