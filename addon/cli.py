@@ -79,7 +79,7 @@ def main(argv=None) -> int:
         from .blender import commands
 
         start = time.perf_counter()
-        message = commands.run(args)
+        message = commands.run(args, progress_line)
         print(f"\n{message} ({time.perf_counter() - start:.1f} s)")
         return 0
     except ReflMorphError as e:

@@ -123,7 +123,7 @@ def test_cell_planned_ahead_draws_as_one_planned_on_entry(tmp_path):
         camera.location.x = x
         bpy.context.view_layer.update()
         render_camera(bpy.context, cache, size=(128, 128), view=dolly)
-    assert len(dolly.static._planned) == 1  # the next cell along x
+    assert len(dolly.scene._planned) == 1  # the next cell along x
     cache.wait_background(60)
     camera.location.x = 5.3
     bpy.context.view_layer.update()

@@ -17,17 +17,13 @@ def _scene(bpy, tmp_path):
     assert bpy.ops.reflmorph.build_cache() == {"FINISHED"}
 
 
-def _read(texture, n):
-    buf = texture.read()
-    buf.dimensions = texture.width * texture.height * 4
-    return np.asarray(buf).copy().reshape(-1, 4)[:n]
-
-
 def test_per_vertex_equals_numpy(tmp_path):
     bpy = bpy_ready()
     _scene(bpy, tmp_path)
     from addon.blender import scene as scn
+    from addon.blender.gpu.textures import read_rows
     from addon.blender.view import ReflectionView
+    from addon.core.gpu_layout import MORPHED_VERTEX
 
     cache = scn.open_current_cache(bpy.context)
     view = ReflectionView(bpy.context, cache, path="GPU")
@@ -48,8 +44,9 @@ def test_per_vertex_equals_numpy(tmp_path):
         cell = cache.locate(eye)
         share = sum(w * cache.project(P[diffuse], int(i))[0].valid for i, w in zip(cell.corners, cell.weights))
         clear = (share < 0.3) | (share > 0.7)
-        for layer, out in view.gpu_static.outputs.items():
-            got = _read(out["morphed"], len(P))[diffuse]
+        for layer, out in view.scene.static.outputs.items():
+            got = MORPHED_VERTEX.unpack(read_rows(out, len(P) * MORPHED_VERTEX.texels))
+            got = np.column_stack([got["virtual_point"], got["seen"]])[diffuse]
             ref = reference[layer]
             ref = type(ref)(ref.layer, ref.valid[diffuse], ref.reflection_point[diffuse], ref.depth[diffuse],
                             ref.virtual_point[diffuse])

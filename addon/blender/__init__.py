@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import bpy
 
+from ..core import workers
 from . import live, operators, panel, props, status
 
 _HANDLERS = (
@@ -26,6 +27,7 @@ def register():
 
 def unregister():
     live.stop(None)
+    workers.close()  # the engine's threads end with the add-on
     for handlers, fn in _HANDLERS:
         while fn in handlers:
             handlers.remove(fn)

@@ -44,15 +44,15 @@ def _overrides(context, args):
     return None
 
 
-def run(args) -> str:
+def run(args, progress=None) -> str:
+    """``progress(done, total, eta)``: called as the build goes (the command line's progress line)."""
     context = _ready(args.blend)
     if args.command == "build":
-        return build(context, args)
+        return build(context, args, progress)
     return render(context, args)
 
 
-def build(context, args) -> str:
-    from ..cli import progress_line
+def build(context, args, progress=None) -> str:
     from ..core import build_cache
 
     grid = _overrides(context, args)
@@ -61,7 +61,7 @@ def build(context, args) -> str:
     n = inputs.grid.count
     print(f"building {n} locations ({', '.join(m.name for m in inputs.reflectors)}) into {path}")
     cache = build_cache(inputs.reflectors, [], inputs.grid, inputs.settings, path, workers=args.workers,
-                        progress=progress_line, shard=args.shard, box=inputs.box)
+                        progress=progress, shard=args.shard, box=inputs.box)
     if cache is None:
         return f"shard {args.shard[0]}/{args.shard[1]} built in {path}; run 'merge' once every shard is done"
     st = cache.stats

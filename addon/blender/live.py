@@ -27,6 +27,7 @@ class Session:
         if self.handle is not None:
             bpy.types.SpaceView3D.draw_handler_remove(self.handle, "WINDOW")
             self.handle = None
+        self.view.close()
 
 
 _session: Session | None = None
@@ -80,12 +81,22 @@ def _draw():
         if s.dirty_static or s.dirty_moving:
             _refresh(ctx, s)
         eye = np.array(rv3d.view_matrix.inverted().translation)
-        s.view.draw(np.array(rv3d.perspective_matrix), (region.width, region.height), eye, ctx.scene.objects)
+        s.view.retain(_open_viewports(ctx))
+        # Each viewport keeps its own cell: two views in neighbouring cells do not re-plan per redraw.
+        s.view.draw(np.array(rv3d.perspective_matrix), (region.width, region.height), eye, ctx.scene.objects,
+                    viewport=region.as_pointer())
     except Exception as e:  # a draw callback must never spam: report once, then switch off
         traceback.print_exc()
         s.paused = f"{type(e).__name__}: {e}"
         # Removing a draw handler from inside it is not safe: do it right after.
         bpy.app.timers.register(_stop_paused, first_interval=0.0)
+
+
+def _open_viewports(context) -> set:
+    """The keys (region pointers) of every 3D viewport region open now."""
+    wm = context.window_manager
+    return {region.as_pointer() for window in (wm.windows if wm else []) for area in window.screen.areas
+            if area.type == "VIEW_3D" for region in area.regions if region.type == "WINDOW"}
 
 
 def _stop_paused():
@@ -95,6 +106,7 @@ def _stop_paused():
 
 def _refresh(context, s: Session):
     if s.dirty_static:
+        s.view.close()
         s.view = ReflectionView(context, s.cache, path=s.path)
     else:
         s.view.refresh_moving(context, s.dirty_moving)

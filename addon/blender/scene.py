@@ -10,7 +10,7 @@ import bpy
 import numpy as np
 
 from ..core import BuildSettings, Grid, InputError, Mesh, StaleCacheError, load_cache, scene_box
-from ..core.reflected import ReflectedMesh
+from ..core.subdivision import ReflectedMesh
 
 GEOMETRY_TYPES = {"MESH", "CURVE", "SURFACE", "META", "FONT"}
 DEFAULT_COLOUR = (0.8, 0.8, 0.8, 1.0)

@@ -3,14 +3,22 @@ through the engine to the gpu passes, shared by the viewport overlay and the off
 
 from __future__ import annotations
 
+from collections import OrderedDict
+
 import gpu
 import numpy as np
 
-from ..core.reflected import ReflectedMesh, map_views, subdivide
+from ..core.subdivision import ReflectedMesh, map_views, subdivide
 from . import scene as scn
+from .gpu import envmap, shaders
 from .gpu.context import ensure_gpu
-from .gpu.morphed import Geometry, MovingReflections, StaticReflections
-from .gpu.renderer import ReflectionRenderer, Surface
+from .gpu.cpu_path import CpuScene
+from .gpu.draw_items import Geometry, Surface
+from .gpu.gpu_path import GpuScene
+from .gpu.renderer import ReflectionRenderer
+
+# The draw paths by the names the panel offers (props.path_mode).
+PATHS = {"CPU": CpuScene, "GPU": GpuScene}
 
 
 def surface_of(material: scn.Material) -> Surface:
@@ -57,13 +65,11 @@ def _merged(a: ReflectedMesh, b: ReflectedMesh, label_offset: int) -> ReflectedM
                          np.concatenate([a.labels, b.labels + label_offset]))
 
 
-def gpu_morph_available() -> bool:
-    """Whether the GPU path's compute shader compiles here (else the CPU path is used)."""
-    from .gpu import gpu_morph
-
+def gpu_path_available() -> bool:
+    """Whether the GPU path's shaders compile here (else the CPU path is used)."""
     try:
-        gpu_morph.morph_shader()
-        gpu_morph.draw_shader()
+        shaders.morph_compute()
+        shaders.reflected_morphed()
         return True
     except Exception as e:  # any compile or capability failure means: use the CPU path
         print(f"Reflection Morphing: GPU morphing unavailable ({e}); using the CPU path")
@@ -71,9 +77,11 @@ def gpu_morph_available() -> bool:
 
 
 class ReflectionView:
-    """``path``: "GPU" projects every vertex in a compute shader each frame; "CPU" projects
-    static geometry once per cell (blended in the vertex shader) and moving objects each frame
-    in numpy; "AUTO" is the GPU where it works."""
+    """The reflections of one scene for any number of viewports. ``path``: "GPU" projects every
+    vertex in a compute shader each frame; "CPU" projects static geometry once per cell
+    (blended in the vertex shader) and moving objects each frame in numpy; "AUTO" is the GPU
+    where it works. Each viewport (a key: a region's pointer) has its own draw path, so that
+    viewports in different cells keep their own cells."""
 
     def __init__(self, context, cache, depsgraph=None, path: str = "AUTO"):
         ensure_gpu()
@@ -101,30 +109,37 @@ class ReflectionView:
         self.static_geometry = Geometry(refined(cache, mesh), surfaces)
         self.levels = cache.settings.bounces
         self.moving_geometry = {ob.name: self._moving(ob, depsgraph) for ob in diffuse if ob.reflmorph.dynamic}
-        self.path = "GPU" if path in ("AUTO", "GPU") and gpu_morph_available() else "CPU"
-        self._drawers()
+        self.path = "GPU" if path in ("AUTO", "GPU") and gpu_path_available() else "CPU"
+        self._new_scene()
 
-    def _drawers(self):
-        if self.path == "GPU":
-            from .gpu.gpu_morph import GpuMesh, GpuMorph
+    def _new_scene(self):
+        self.scene = PATHS[self.path](self.cache, self.static_geometry, self.moving_geometry)
+        self._viewports: OrderedDict = OrderedDict()  # viewport key -> its draw path
 
-            self.gpu = GpuMorph(self.cache)
-            self.gpu_meshes = {name: GpuMesh.upload(g) for name, g in self.moving_geometry.items()}
-            self.gpu_static = GpuMesh.upload(self.static_geometry)
-        else:
-            self.static = StaticReflections(self.cache, self.static_geometry)
-            self.moving = {name: MovingReflections(self.cache, g) for name, g in self.moving_geometry.items()}
+    def viewport(self, key=None):
+        """The draw path of viewport ``key`` (None: the one of the offscreen render)."""
+        path = self._viewports.get(key)
+        if path is None:
+            path = self._viewports[key] = self.scene.path()
+        return path
+
+    def retain(self, keys):
+        """Forget the viewports not among ``keys`` (closed regions)."""
+        for key in [k for k in self._viewports if k not in keys]:
+            del self._viewports[key]
+
+    def close(self):
+        self.scene.close()
+        self._viewports.clear()
 
     def envmap_mirrors(self) -> list:
         """(batch, tint) of each reflector with its shading normals, for the environment map."""
-        return [(ReflectionRenderer.reflector_batch(d.positions[d.triangles].reshape(-1, 3), None, "envmap",
-                                                    d.corner_normals.reshape(-1, 3)), tint) for d, tint in self._reflector_data]
+        return [(envmap.mirror_batch(d.positions[d.triangles].reshape(-1, 3), d.corner_normals.reshape(-1, 3)), tint)
+                for d, tint in self._reflector_data]
 
     @property
     def description(self) -> str:
-        if self.path == "GPU":
-            return "GPU: every vertex morphed each frame"
-        return "CPU: static once per cell, moving each frame"
+        return self.scene.description
 
     def _moving(self, ob, depsgraph) -> Geometry:
         """Refined in world space where the object is now, kept in object space to follow it."""
@@ -144,27 +159,17 @@ class ReflectionView:
             ob = context.scene.objects.get(name)
             if ob is not None and name in self.moving_geometry:
                 self.moving_geometry[name] = self._moving(ob, depsgraph)
-        self._drawers()
+        self.close()
+        self._new_scene()
 
-    def items(self, eye, objects) -> list:
-        """Draw items for ``eye``; ``objects`` maps names to objects (for moving ones' matrices)."""
-        if self.path == "GPU":
-            meshes = [(self.gpu_static, np.eye(4), self.static_geometry)]
-            for name, gmesh in self.gpu_meshes.items():
-                ob = objects.get(name)
-                if ob is not None:
-                    meshes.append((gmesh, np.array(ob.matrix_world), self.moving_geometry[name]))
-            return self.gpu.update(eye, meshes)
-        items = self.static.update(eye)
-        for name, moving in self.moving.items():
-            ob = objects.get(name)
-            if ob is not None:
-                items += moving.update(eye, np.array(ob.matrix_world))
-        return items
+    def items(self, eye, objects, viewport=None) -> list:
+        """Draw items for ``eye`` in ``viewport``; ``objects`` maps names to objects (for
+        moving ones' matrices)."""
+        return self.viewport(viewport).update(eye, objects)
 
-    def draw(self, view_proj, size, eye, objects, mode=0, passthrough=False):
+    def draw(self, view_proj, size, eye, objects, mode=0, passthrough=False, viewport=None):
         """Passes 1-3 into the bound framebuffer; returns the reflection target (for reading)."""
-        target = self.renderer.reflections(view_proj, size, self.reflectors, self.items(eye, objects),
+        target = self.renderer.reflections(view_proj, size, self.reflectors, self.items(eye, objects, viewport),
                                            self.background if mode == 0 else (0, 0, 0, 0), mode, self.levels)
         self.renderer.composite(view_proj, self.mirrors, target, passthrough)
         return target

@@ -5,8 +5,8 @@ from __future__ import annotations
 import os
 import threading
 from collections import OrderedDict
+from concurrent.futures import Future
 from dataclasses import fields
-from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -15,9 +15,11 @@ from . import cachefile, morph
 from .errors import CacheError, CorruptCacheError, StaleCacheError
 from .grid import CellLocation, Grid
 from .location import LocationRays
+from .lru import Lru
 from .octree import RayOctree
 from .projection import LocationProjector, Projection
 from .settings import BuildSettings
+from .workers import WORKERS
 
 
 class Cache:
@@ -31,8 +33,7 @@ class Cache:
         self.box = tuple(np.asarray(b, np.float64) for b in manifest["box"])
         self.inputs_hash = manifest["inputs"]
         self.resident = resident
-        self._loaded: OrderedDict[int, LocationProjector] = OrderedDict()
-        self._lock = threading.Lock()
+        self._loaded = Lru(resident)  # location index -> LocationProjector
 
     @property
     def stats(self) -> dict:
@@ -76,18 +77,7 @@ class Cache:
 
     def location(self, index: int) -> LocationProjector:
         """The projector of one sampling location (loaded from disk on first use)."""
-        index = int(index)
-        with self._lock:
-            hit = self._loaded.get(index)
-            if hit is not None:
-                self._loaded.move_to_end(index)
-                return hit
-        projector = self._read(index)
-        with self._lock:
-            self._loaded[index] = projector
-            while len(self._loaded) > self.resident:
-                self._loaded.popitem(last=False)
-        return projector
+        return self._loaded.get(int(index), self._read)
 
     def _read(self, index: int) -> LocationProjector:
         if not 0 <= index < self.grid.count:
@@ -113,15 +103,15 @@ class Cache:
                 if then is not None:
                     then(projector)
 
-        return _background(work)
+        return WORKERS.background(work)
 
     def background(self, fn, *args) -> Future:
         """Run ``fn(*args)`` on the background thread, after what was queued there before."""
-        return _background(fn, *args)
+        return WORKERS.background(fn, *args)
 
     def wait_background(self, timeout: float | None = None):
         """Return once the background thread has done everything queued so far."""
-        _background(lambda: None).result(timeout)
+        WORKERS.background(lambda: None).result(timeout)
 
     def neighbours(self, cell: CellLocation) -> list[int]:
         """Locations of the cells around ``cell`` that are not its own corners."""
@@ -204,7 +194,7 @@ class StaticPoints:
         with self._lock:
             for i in dict.fromkeys(int(i) for i in indices):
                 if i not in self._done and i not in self._pending:
-                    self._pending[i] = _background(self._compute, i, False)
+                    self._pending[i] = WORKERS.background(self._compute, i, False)
                 futures.append(self._pending.get(i))
         return [f for f in futures if f is not None]
 
@@ -241,31 +231,11 @@ class StaticPoints:
         return morph.combine(per_corner, eye, min_weight)
 
 
-# Work on fewer points than this stays on one thread; more is split over the cores (Embree and
-# numpy release the GIL, so threads scale).
-_PARALLEL_MIN = 20_000
-_POOL: ThreadPoolExecutor | None = None
-_PREFETCH: ThreadPoolExecutor | None = None
-
-
-def _background(fn, *args) -> Future:
-    """Run ``fn(*args)`` on the one background thread (loading and projecting ahead of the eye)."""
-    global _PREFETCH
-    if _PREFETCH is None:
-        _PREFETCH = ThreadPoolExecutor(max_workers=1, thread_name_prefix="reflmorph-prefetch")
-    return _PREFETCH.submit(fn, *args)
-
-
 def _in_parallel(fn, items: np.ndarray):
     """``fn(items)`` computed on slices of ``items`` in threads; its (nested) lists of
     Projections joined back."""
-    global _POOL
-    workers = min(os.cpu_count() or 1, 8)
-    if len(items) < _PARALLEL_MIN or workers == 1:
-        return fn(items)
-    if _POOL is None:
-        _POOL = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="reflmorph")
-    return _join(list(_POOL.map(fn, np.array_split(items, workers))))
+    parts = WORKERS.split(fn, items)
+    return parts[0] if len(parts) == 1 else _join(parts)
 
 
 def _join(parts: list):
@@ -283,7 +253,7 @@ def _corners(cell: CellLocation) -> list[tuple[int, float]]:
     weights: dict[int, float] = {}
     for i, w in zip(cell.corners.tolist(), cell.weights.tolist()):
         weights[i] = weights.get(i, 0.0) + w
-    return sorted(((i, w) for i, w in weights.items() if w > 1e-12), key=lambda x: -x[1])
+    return sorted(((i, w) for i, w in weights.items() if w > morph.NEGLIGIBLE_WEIGHT), key=lambda x: -x[1])
 
 
 def load_cache(path, expect_inputs: str | None = None, resident: int = 32) -> Cache:

@@ -1,17 +1,20 @@
-"""One location's data laid out for a GPU projection (vertex or compute shaders).
+"""Data laid out for the GPU as gpu_layout.py declares it (numpy only).
 
-Per layer:
-- ``maps`` (2, W, W, 4) float32, two texture layers: (S.xyz, path before S) and (R.xyz,
-  segment length) per texel, the length stored as -1 - length where the patch cell that starts
-  at this texel is not valid (projection's PatchTable.valid: outside the layer, or torn).
-  Values outside the layer are still finite, padded from the neighbours, so a Newton step that
-  strays stays finite;
-- ``seeds`` (2, G, G, G, 3, 4) float32, two grids [grid, z, y, x]: over the scene box, and a
-  finer one around the reflectors (where reflected rays crowd); a point uses the finer one
-  when it is inside. Per cell: where to start Newton for a point in it. Texel 0 = (ci, cj,
-  status, 0) with status 1 = the cell centre's own solution, 0.5 = only its closest seed ray,
-  0 = nothing; texels 1, 2 = d ci / dP and d cj / dP at the centre (status 1), so a point
-  starts at the centre's answer moved to first order: a Newton step or two from its own.
+Per location and layer (GpuLayer; GpuLocations computes them once per location and keeps them):
+- ``segments`` (TEXELS_PER_RAY_SEGMENT, W, W, 4): the layer's ray map as RaySegment texels,
+  one array-texture layer per texel of the record: the halo-grown texels of patches.py, the
+  length flagged (flag_invalid) where the patch cell that starts at the texel is not valid
+  (PatchTable.valid: outside the layer, or torn). Values outside the layer are still finite,
+  padded from the neighbours, so a Newton step that strays stays finite;
+- ``seeds`` (2, G, G, G, TEXELS_PER_SEED_CELL, 4): SeedCell records of two grids [grid, z, y,
+  x], over the scene box and a finer one around the reflectors (where reflected rays crowd); a
+  point uses the finer one when it is inside. Per cell: where Newton starts for a point in it,
+  the cell centre's own solution with its gradient (SEED_SOLVED: a point starts at the centre's
+  answer moved to first order, a Newton step or two from its own), else its closest seed ray
+  (SEED_CLOSEST), else nothing (SEED_NONE).
+Per frame, the eye's cell (cell_values, gpu_layout.CELL) and the corners' ray-map cameras
+(camera_values, gpu_layout.MAP_CAMERA); per static vertex and corner, its projection
+(corner_projections, gpu_layout.CORNER_PROJECTION).
 """
 
 from __future__ import annotations
@@ -20,11 +23,22 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import morph
+from .gpu_layout import CORNER_PROJECTION, RAY_SEGMENT, SEED_CELL
+from .grid import CELL_CORNERS
+from .lru import Lru
 from .projection import LocationProjector, pixel_gradient
 
 SEED_GRID = 32
 # The fine seed grid covers the reflectors' bounds grown by this share of their size per side.
 FINE_MARGIN = 0.25
+# SeedCell.status values.
+SEED_SOLVED, SEED_CLOSEST, SEED_NONE = 1.0, 0.5, 0.0
+# The first-order move from a seed cell's centre is clamped to this many ray-map pixels: further
+# out the linearisation is no guide, and Newton's trust region takes over.
+SEED_STEP_PIXELS = 16.0
+# CornerProjection.path_after of a corner that does not see the point (no path is this long).
+UNSEEN = -1.0e30
 
 
 def fine_box(reflector_box, scene_box):
@@ -34,11 +48,16 @@ def fine_box(reflector_box, scene_box):
     return np.maximum(lo - pad, scene_box[0]), np.minimum(hi + pad, scene_box[1])
 
 
+def flag_invalid(length: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """Segment lengths (>= 0) stored as -1 - length where ``valid`` is false (glsl/patch.glsl
+    undoes it)."""
+    return np.where(valid, length, -1.0 - length)
+
+
 @dataclass
 class GpuLayer:
     layer: tuple[int, ...]
-    first: int  # index (among the location's layers) of this map's first-bounce layer
-    maps: np.ndarray
+    segments: np.ndarray
     seeds: np.ndarray
 
 
@@ -56,26 +75,83 @@ def gpu_layers(projector: LocationProjector, fine, grid: int = SEED_GRID) -> lis
     centres = np.concatenate([seed_centres(b, grid) for b in boxes])
     projections = projector.project(centres)
     table = projector.patches
+    n = table.size - 1
     out = []
     for l, (layer, p) in enumerate(zip(projector.layers, projections)):
         tex = np.nan_to_num(table.texels[l])
-        n = table.size - 1
         cell_valid = np.zeros(tex.shape[:2], bool)
         cell_valid[:n, :n] = table.valid[l * n * n:(l + 1) * n * n].reshape(n, n)
-        length = np.maximum(tex[..., 7], 0.0)  # the halo's extrapolated lengths may dip below 0
-        length = np.where(cell_valid, length, -1.0 - length)
-        maps = np.stack([np.concatenate([tex[..., 0:3], tex[..., 6:7]], -1),
-                         np.concatenate([tex[..., 3:6], length[..., None]], -1)]).astype(np.float32)
-        seeds = np.zeros((len(centres), 3, 4), np.float32)
+        records = RAY_SEGMENT.pack(start=tex[..., 0:3].reshape(-1, 3), path_before=tex[..., 6].ravel(),
+                                   direction=tex[..., 3:6].reshape(-1, 3),
+                                   length=flag_invalid(tex[..., 7], cell_valid).ravel())
+        segments = np.moveaxis(records.reshape(tex.shape[0], tex.shape[1], -1, 4), 2, 0)
+        status = np.full(len(centres), SEED_NONE, np.float32)
+        start = np.zeros((len(centres), 2), np.float32)
+        gradient = np.zeros((len(centres), 2, 3), np.float32)
         v = p.valid
-        seeds[v, 0, :2] = p.pixel[v]
-        seeds[v, 0, 2] = 1.0
-        seeds[v, 1:, :3] = pixel_gradient(table, l, centres[v], p.pixel[v])
+        start[v], status[v] = p.pixel[v], SEED_SOLVED
+        gradient[v] = pixel_gradient(table, l, centres[v], p.pixel[v])
         rest = np.nonzero(~v)[0]
         seed, _ = projector.closest_seeds(centres[rest], l)
         has = seed >= 0
-        seeds[rest[has], 0, :2] = projector.seed_pixel[seed[has]]
-        seeds[rest[has], 0, 2] = 0.5
-        first = projector.layers.index((layer[0],))
-        out.append(GpuLayer(layer, first, maps, seeds.reshape(2, grid, grid, grid, 3, 4)))
+        start[rest[has]], status[rest[has]] = projector.seed_pixel[seed[has]], SEED_CLOSEST
+        seeds = SEED_CELL.pack(pixel=start, status=status, pixel_gradient=gradient)
+        out.append(GpuLayer(layer, np.ascontiguousarray(segments), seeds.reshape((2,) + (grid,) * 3 + seeds.shape[1:])))
     return out
+
+
+class GpuLocations:
+    """Each location's GpuLayers (by layer), computed on first use, or in the background ahead
+    of the eye, and kept for the ``capacity`` most recently used locations."""
+
+    def __init__(self, cache, capacity: int = 32):
+        self.cache = cache
+        self.fine = fine_box(cache.reflector_box, cache.box)
+        self._done = Lru(capacity)
+
+    def at(self, index: int) -> dict[tuple, GpuLayer]:
+        return self._done.get(int(index), self._make)
+
+    def _make(self, index: int) -> dict[tuple, GpuLayer]:
+        return {g.layer: g for g in gpu_layers(self.cache.location(index), self.fine)}
+
+    def prefetch(self, indices):
+        """Compute ``indices``' layers on the background thread; returns its future."""
+        return self.cache.background(lambda: [self.at(i) for i in indices])
+
+
+def cell_values(locations: np.ndarray, weights: np.ndarray, eye) -> dict:
+    """gpu_layout.CELL's values: the corners (CORNER_OFFSETS order), their weights, the order
+    heaviest first (as cache._corners, ties in corner order) and the eye."""
+    return {"location": np.asarray(locations), "weight": np.asarray(weights),
+            "order": np.argsort(-np.asarray(weights), kind="stable"), "eye": np.asarray(eye)}
+
+
+def camera_values(cameras: list) -> dict:
+    """gpu_layout.MAP_CAMERA's values of one RayMapCamera per corner, stacked."""
+    return {name: np.stack([getattr(c, name) for c in cameras]) for name in ("origin", "forward", "right", "up", "window")}
+
+
+def agree_angle(cache, cell, layer) -> float:
+    """morph.agreeing's tolerance for a layer in the eye's cell: in the heaviest corner's rays."""
+    heaviest = int(cell.corners[np.argsort(-cell.weights, kind="stable")[0]])
+    return morph.agreement_angle(cache.location(heaviest).rays.cameras[layer[0]])
+
+
+def corner_projections(per_corner: list) -> np.ndarray:
+    """CornerProjection records of N points at a cell's corners, (N * CELL_CORNERS *
+    TEXELS_PER_CORNER_PROJECTION, 4): per point, per corner. ``per_corner``: (corner location,
+    Projection or None) in CORNER_OFFSETS order."""
+    n = len(next(p for _, p in per_corner if p is not None).valid)
+    fields = {"reflection_point": np.zeros((n, CELL_CORNERS, 3)), "path_after": np.full((n, CELL_CORNERS), UNSEEN),
+              "path_gradient": np.zeros((n, CELL_CORNERS, 3)), "eye_jacobian": np.zeros((n, CELL_CORNERS, 3, 3))}
+    for c, (location, p) in enumerate(per_corner):
+        if p is None:
+            continue
+        v = p.valid
+        fields["reflection_point"][v, c] = p.reflection_point[v]
+        fields["path_after"][v, c] = morph.path_after(p, location)[v]
+        fields["path_gradient"][v, c] = p.path_gradient[v]
+        fields["eye_jacobian"][v, c] = p.eye_jacobian[v]
+    flat = {k: x.reshape((n * CELL_CORNERS,) + x.shape[2:]) for k, x in fields.items()}
+    return CORNER_PROJECTION.pack(**flat).reshape(-1, 4)

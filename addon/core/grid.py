@@ -12,6 +12,7 @@ from .errors import InputError
 
 # Corner order of a cell: bit 0 = +x, bit 1 = +y, bit 2 = +z.
 CORNER_OFFSETS = np.array([[(c >> a) & 1 for a in range(3)] for c in range(8)], dtype=np.int64)
+CELL_CORNERS = len(CORNER_OFFSETS)
 
 
 @dataclass(frozen=True)

@@ -24,9 +24,19 @@ from .projection import Projection
 
 # A point is shown when the corners where it is valid hold at least this share of the weight.
 MIN_WEIGHT = 0.5
+# Every corner counts when the valid ones hold this share of the weight (float32 round-off
+# below 1): then half steps, else whole ones.
+FULL_WEIGHT = 1 - 1e-6
+# Corners of at most this trilinear weight take no part (an eye on a cell's face or node).
+NEGLIGIBLE_WEIGHT = 1e-12
 # Corners show the same image of a point when their predictions for the eye lie within this
 # many rays of the map apart (seen from the eye); distinct images of a point lie further apart.
 AGREE_PIXELS = 8.0
+
+
+def agreement_angle(camera) -> float:
+    """agreeing()'s tolerance in radians, in the rays of a map (the heaviest corner's)."""
+    return AGREE_PIXELS * camera.pixel_angle
 
 
 def path_after(p: Projection, eye) -> np.ndarray:
@@ -69,28 +79,20 @@ def combine(per_corner: list[tuple[float, LocationRays, list[Projection]]], eye,
     out = []
     for layer in layers:
         corners = [(w, rays.eye, p) for w, rays, ps in per_corner for p in ps if p.layer == layer]
-        w = np.array([c[0] for c in corners])
-        valid = np.stack([p.valid for _, _, p in corners])  # (C, N)
         # Values where a corner does not see the point are NaN or meaningless: masked by ``valid``.
-        A = np.stack([p.reflection_point for _, _, p in corners])
-        after = np.stack([path_after(p, e) for _, e, p in corners])
         step = np.stack([np.zeros_like(p.reflection_point) if p.eye_jacobian is None else
                          np.einsum("nij,j->ni", p.eye_jacobian, eye - e) for _, e, p in corners])
         after_step = np.stack([np.zeros(len(p.valid)) if p.path_gradient is None else p.path_gradient @ (eye - e)
                                for _, e, p in corners])
         cam = heaviest.cameras[layer[0]]
-        valid = valid & agreeing(valid, A + step, w, eye, AGREE_PIXELS * cam.pixel_angle)
-        wsum = w @ valid
-        shown = wsum >= min_weight * total
-        safe = np.where(wsum > 0, wsum, 1.0)
-        # Half steps cancel the blend's second-order error when every corner counts; over a
-        # subset of corners the blend is lopsided and whole (first-order) steps are better.
-        half = np.where(wsum >= total * (1 - 1e-6), 0.5, 1.0)  # 1e-6 as the shaders (float32)
-        A_eye = (_blend(w, valid, A) + half[:, None] * _blend(w, valid, step)) / safe[:, None]
-        A_eye = np.where(shown[:, None], A_eye, np.nan)
+        shown, A_eye, after = blend_corners(
+            np.array([c[0] for c in corners]), np.stack([p.valid for _, _, p in corners]),
+            np.stack([p.reflection_point for _, _, p in corners]), step,
+            np.stack([path_after(p, e) for _, e, p in corners]), after_step, eye, agreement_angle(cam), total,
+            min_weight)
         to_A = A_eye - eye
         dist = np.linalg.norm(to_A, axis=1)
-        depth = np.where(shown, dist + (_blend(w, valid, after) + half * _blend(w, valid, after_step)) / safe, np.nan)
+        depth = np.where(shown, dist + after, np.nan)
         virtual = eye + to_A / np.where(shown, dist, 1.0)[:, None] * depth[:, None]
         # Where the heaviest corner's map shows the blended point: all of a triangle's vertices
         # in one map let the caller find triangles torn across a fold, a silhouette or two images.
@@ -98,6 +100,26 @@ def combine(per_corner: list[tuple[float, LocationRays, list[Projection]]], eye,
         pixel = np.where((shown & front)[:, None], np.stack([ci, cj], axis=1), np.nan)
         out.append(Projection(layer, shown, A_eye, depth, virtual, pixel))
     return out
+
+
+def blend_corners(weight, valid, A, step, after, after_step, eye, tolerance: float, total: float,
+                  min_weight: float = MIN_WEIGHT) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The blend of C corners' answers for N points, heaviest corner first: ``weight`` (C,),
+    ``valid`` (C, N), reflection points ``A`` and their eye steps ``step`` (C, N, 3), the path
+    after A and its step (C, N). Corners that show another image than the heavier one
+    (agreeing(), within ``tolerance`` radians) are left out; a point is shown where the rest hold
+    ``min_weight`` of ``total``. Returns shown (N,), the blended A (N, 3; NaN where not shown)
+    and the path after it (N,)."""
+    valid = valid & agreeing(valid, A + step, weight, eye, tolerance)
+    wsum = weight @ valid
+    shown = wsum >= min_weight * total
+    safe = np.where(wsum > 0, wsum, 1.0)
+    # Half steps cancel the blend's second-order error when every corner counts; over a
+    # subset of corners the blend is lopsided and whole (first-order) steps are better.
+    half = np.where(wsum >= total * FULL_WEIGHT, 0.5, 1.0)
+    A_eye = (_blend(weight, valid, A) + half[:, None] * _blend(weight, valid, step)) / safe[:, None]
+    after_eye = (_blend(weight, valid, after) + half * _blend(weight, valid, after_step)) / safe
+    return shown, np.where(shown[:, None], A_eye, np.nan), np.where(shown, after_eye, np.nan)
 
 
 def _blend(weight, valid, x):
@@ -116,7 +138,7 @@ def agreeing(valid: np.ndarray, predicted: np.ndarray, weight: np.ndarray, eye, 
     direction from the eye. The heaviest corner that sees the point leads one image, the first
     corner more than ``tolerance`` (radians) away from it another; each corner joins the image
     it is within ``tolerance`` of (a third image is left out), and the heavier image wins. The
-    shaders do the same, corner by corner (shaders.BLEND_CORNERS).
+    shaders do the same, corner by corner (glsl/corner_blend.glsl).
     """
     d = predicted - np.asarray(eye, np.float64)
     d /= np.maximum(np.sqrt(_sum_squares(d)), 1e-300)[..., None]

@@ -74,6 +74,7 @@ def _layer_patches(plane, mask):
     fields = np.concatenate([plane.start, plane.direction, plane.path_before[..., None], plane.length[..., None]], axis=2)
     x = np.where(mask[..., None], fields, np.float32(0)).astype(np.float32)
     valid = _grow(x, mask, extrapolate=True)  # the halo: one ring, part of the layer
+    x[..., 7] = np.maximum(x[..., 7], 0.0)  # a segment length extrapolated into the halo may dip below 0
     _grow(x, valid.copy(), extrapolate=False, passes=3)  # smooth padding beyond it, not valid
     c = _corners(valid)
     torn = _torn(x[..., 0:3], valid) | _torn(x[..., 3:6], valid)

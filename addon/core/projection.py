@@ -31,6 +31,10 @@ TRUST_PIXELS = 6.0
 CONVERGED_PIXELS = 1e-3
 # Converged when the point is this close to the solved ray, in ray-map pixels.
 RESIDUAL_PIXELS = 0.01
+# A solution lies on its patch cell when within this share of a cell of it (float32 round-off
+# at a cell's edge); at the map's border the cell is the last one, extended, and this is the
+# border's tolerance too.
+EDGE_TOLERANCE = 1e-4
 # A point on a reflector is trivially its own reflection in a layer that ends on that
 # reflector (no distance after the last bounce); such a solution is no image of it. Share of
 # the scene box diagonal under which the distance counts as none.
@@ -94,15 +98,6 @@ class LocationProjector:
         # Seed segments component-major, for one gather per candidate: S.xyz, length, R.xyz.
         self.seed_table = np.ascontiguousarray(np.concatenate([f[t] for f in flat], axis=1).T, dtype=np.float32)
         self.seed_pixel = np.stack([(t % (w * w)) // w, t % w], axis=1).astype(np.float32)
-        self._gpu_layers = None
-
-    def gpu_layers(self, fine_box):
-        """This location's data for a GPU projection (gpu_data.py), computed once."""
-        if self._gpu_layers is None:
-            from .gpu_data import gpu_layers
-
-            self._gpu_layers = gpu_layers(self, fine_box)
-        return self._gpu_layers
 
     @property
     def layers(self) -> list[tuple[int, ...]]:
@@ -148,8 +143,8 @@ class LocationProjector:
                 own = np.stack([ci[front], cj[front]], axis=1).astype(np.float32)
                 res.assign(last, self._solve(P[last], l, own))
             if owner is not None:
-                diagonal = float(np.linalg.norm(self.octree.hi - self.octree.lo))
-                res.valid &= ~((np.asarray(owner) == layer[-1]) & (res.along < TRIVIAL_SHARE * diagonal))
+                trivial = trivial_distance(self.octree.lo, self.octree.hi)
+                res.valid &= ~((np.asarray(owner) == layer[-1]) & (res.along < trivial))
             out.append(res.to_projection(layer, self.rays.eye))
         return out
 
@@ -166,6 +161,12 @@ class LocationProjector:
             chain = [self.layers.index(layer[:j]) for j in range(1, len(layer) + 1)]
             sol.assign(run, newton(self.patches, chain, P[run], start[run], self.rays.eye))
         return sol
+
+
+def trivial_distance(lo, hi) -> float:
+    """Under this distance after its last bounce a point on the reflector a layer ends on is its
+    own, trivial, image (TRIVIAL_SHARE of the scene box's diagonal)."""
+    return TRIVIAL_SHARE * float(np.linalg.norm(np.asarray(hi, np.float64) - np.asarray(lo, np.float64)))
 
 
 def segmented_argmin(values: np.ndarray, owner: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -202,6 +203,34 @@ def _cell(table: PatchTable, layer: int, ci, cj):
     j0 = np.clip(np.floor(cj), 0, n - 1)
     cell = layer * n * n + i0.astype(np.int64) * n + j0.astype(np.int64)
     return cell, ci - i0, cj - j0
+
+
+@dataclass
+class PatchPoint:
+    """A layer's patch at continuous ray-map coordinates: vectors (3, n), scalars (n,)."""
+
+    S: np.ndarray
+    Su: np.ndarray
+    Sv: np.ndarray
+    R: np.ndarray
+    Ru: np.ndarray
+    Rv: np.ndarray
+    before: np.ndarray  # path length to S
+    length: np.ndarray  # segment length
+    ok: np.ndarray  # the cell is valid and the point on it (within EDGE_TOLERANCE)
+    cell: np.ndarray  # global cell index
+    fu: np.ndarray
+    fv: np.ndarray
+
+
+def patch_point(table: PatchTable, layer: int, ci, cj) -> PatchPoint:
+    """The patch of ``layer`` at (ci, cj) (float32), with its validity there."""
+    cell, fu, fv = _cell(table, layer, np.asarray(ci, np.float32), np.asarray(cj, np.float32))
+    S, Su, Sv, R, Ru, Rv = _patch(table.hot, cell, fu, fv)
+    with np.errstate(invalid="ignore"):
+        inside = (fu >= -EDGE_TOLERANCE) & (fu <= 1 + EDGE_TOLERANCE) & (fv >= -EDGE_TOLERANCE) & (fv <= 1 + EDGE_TOLERANCE)
+    return PatchPoint(S, Su, Sv, R, Ru, Rv, _scalar_patch(table.aux, 0, cell, fu, fv),
+                      _scalar_patch(table.aux, 4, cell, fu, fv), table.valid[cell] & inside, cell, fu, fv)
 
 
 def _dot(a, b):
@@ -246,21 +275,18 @@ def newton(table: PatchTable, chain: list[int], P, start, eye) -> _Solution:
             act = act[ok & (big > CONVERGED_PIXELS)]
             if len(act) == 0:
                 break
-        cell, fu, fv = _cell(table, layer, ci, cj)
-        S, Su, Sv, R, Ru, Rv = _patch(table.hot, cell, fu, fv)
-        F = P32 - S - t * R
-        Ju, Jv = Su + t * Ru, Sv + t * Rv
+        pt = patch_point(table, layer, ci, cj)
+        F = P32 - pt.S - t * pt.R
+        Ju, Jv = pt.Su + t * pt.Ru, pt.Sv + t * pt.Rv
         footprint = np.sqrt(np.minimum(_dot(Ju, Ju), _dot(Jv, Jv)))
-        along = t * np.sqrt(_dot(R, R))
-        length = _scalar_patch(table.aux, 4, cell, fu, fv)
-        inside = (fu >= -1e-4) & (fu <= 1 + 1e-4) & (fv >= -1e-4) & (fv <= 1 + 1e-4)
-        valid = (table.valid[cell] & inside & (np.sqrt(_dot(F, F)) <= RESIDUAL_PIXELS * footprint)
-                 & (along >= -footprint) & (along <= length + footprint))
-        local = cell - layer * table.cells_per_layer
-        segments = [_patch(table.hot, local + l * table.cells_per_layer, fu, fv) for l in chain]
+        along = t * np.sqrt(_dot(pt.R, pt.R))
+        valid = (pt.ok & (np.sqrt(_dot(F, F)) <= RESIDUAL_PIXELS * footprint)
+                 & (along >= -footprint) & (along <= pt.length + footprint))
+        local = pt.cell - layer * table.cells_per_layer
+        segments = [_patch(table.hot, local + l * table.cells_per_layer, pt.fu, pt.fv) for l in chain]
         A = segments[0][0]
-        jac, grad = _eye_derivatives(segments, Ju, Jv, R, t, eye)
-        depth = _scalar_patch(table.aux, 0, cell, fu, fv) + along
+        jac, grad = _eye_derivatives(segments, Ju, Jv, pt.R, t, eye)
+        depth = pt.before + along
         valid &= np.isfinite(depth) & np.isfinite(A).all(axis=0) & np.isfinite(jac).all(axis=(0, 1))
     return _Solution(valid, np.stack([ci, cj], axis=1).astype(np.float64), A.T.astype(np.float64),
                      depth.astype(np.float64), np.nan_to_num(jac.transpose(2, 0, 1)).astype(np.float64),

@@ -20,6 +20,9 @@ _FIT_MARGIN = 0.02
 # A reflector that spreads further than this from the map's axis, seen from a location, cannot
 # be held by one pinhole map.
 _MAX_HALF_ANGLE = np.radians(75.0)
+# A point is in front of a map's camera when this far along its axis (units; in float32 the
+# shaders' test is the same).
+IN_FRONT = 1e-12
 
 
 @dataclass(frozen=True, eq=False)
@@ -79,11 +82,12 @@ class RayMapCamera:
         """Continuous pixel coordinates (ci, cj) of points and whether they are in front."""
         d = np.asarray(points, dtype=np.float64) - self.origin
         z = d @ self.forward
-        safe = np.where(z > 1e-12, z, 1.0)
+        front = z > IN_FRONT
+        safe = np.where(front, z, 1.0)
         sx, sy = self._scale()
         cj = ((d @ self.right) / safe - self.window[0]) / sx - 0.5
         ci = ((d @ self.up) / safe - self.window[2]) / sy - 0.5
-        return ci, cj, z > 1e-12
+        return ci, cj, front
 
     def to_array(self) -> np.ndarray:
         return np.concatenate([self.origin, self.forward, self.right, self.up, self.window, [self.size]])

@@ -9,6 +9,10 @@ import numpy as np
 from .errors import InputError
 
 
+# Reflections followed per ray at most (the shaders size their per-path arrays by it).
+MAX_BOUNCES = 4
+
+
 @dataclass(frozen=True)
 class BuildSettings:
     """What a cache is built with. Every field is part of the cache's inputs hash.
@@ -34,7 +38,7 @@ class BuildSettings:
         checks = [
             (8 <= self.ray_map <= 4096, "ray_map must be between 8 and 4096 pixels"),
             (1 <= self.octree_depth <= 8, "octree_depth must be between 1 and 8"),
-            (1 <= self.bounces <= 4, "bounces must be between 1 and 4"),
+            (1 <= self.bounces <= MAX_BOUNCES, f"bounces must be between 1 and {MAX_BOUNCES}"),
             (1 <= self.seed_stride <= 16 and self.seed_stride < self.ray_map, "seed_stride must be between 1 and 16"),
             (self.max_leaf_rays >= 1, "max_leaf_rays must be at least 1"),
             (0 <= self.max_extra_depth <= 4, "max_extra_depth must be between 0 and 4"),

@@ -8,7 +8,7 @@ import numpy as np
 from gpu_extras.batch import batch_for_shader
 
 from . import shaders
-from .renderer import as_matrix, set_surface
+from .draw_items import as_matrix
 
 
 class DiffusePass:
@@ -31,7 +31,7 @@ class DiffusePass:
         sh.bind()
         sh.uniform_float("view_proj", as_matrix(view_proj))
         for batch, surface in self.batches:
-            set_surface(sh, surface, mode, self._white)
+            shaders.set_surface(sh, surface, mode, self._white)
             batch.draw(sh)
         gpu.state.depth_test_set("NONE")
         gpu.state.depth_mask_set(False)

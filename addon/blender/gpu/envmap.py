@@ -9,9 +9,10 @@ from functools import lru_cache
 
 import gpu
 import numpy as np
+from gpu_extras.batch import batch_for_shader
 
-from . import shaders
-from .renderer import as_matrix
+from . import shaders, sources
+from .draw_items import as_matrix
 
 # Each face: forward, up (right = forward x up). The lookup below uses the same table.
 FACES = (((1, 0, 0), (0, 0, 1)), ((-1, 0, 0), (0, 0, 1)), ((0, 1, 0), (0, 0, 1)),
@@ -54,36 +55,25 @@ def mirror_shader():
     info.vertex_in(0, "VEC3", "pos")
     info.vertex_in(1, "VEC3", "nor")
     info.push_constant("MAT4", "view_proj")
-    info.push_constant("VEC4", "viewpoint")  # xyz: the eye; w = 1: colours (filtered), 0: positions (nearest texel)
-    info.push_constant("VEC4", "tint")
+    info.push_constant("VEC3", "viewpoint")  # the eye
+    info.push_constant("VEC3", "tint")
+    info.push_constant("INT", "output_mode")  # shaders.SHADED: colours (filtered), POSITION: the nearest texel's
     info.sampler(0, "FLOAT_2D_ARRAY", "faces")
     iface = gpu.types.GPUStageInterfaceInfo("reflmorph_envmap_iface")
     iface.smooth("VEC3", "v_world")
     iface.smooth("VEC3", "v_normal")
     info.vertex_out(iface)
     info.fragment_out(0, "VEC4", "out_colour")
-    info.vertex_source("""
-void main() {
-  v_world = pos; v_normal = nor;
-  gl_Position = view_proj * vec4(pos, 1.0);
-  gl_Position.z -= 1.0e-5 * gl_Position.w;  /* over the mirror's own depth */
-}""")
-    info.fragment_source("""
-void main() {
-  vec3 r = reflect(normalize(v_world - viewpoint.xyz), normalize(v_normal));
-  vec3 a = abs(r);
-  int face; vec3 f, u;
-  if (a.x >= a.y && a.x >= a.z) { face = r.x > 0.0 ? 0 : 1; f = vec3(sign(r.x), 0.0, 0.0); u = vec3(0.0, 0.0, 1.0); }
-  else if (a.y >= a.z) { face = r.y > 0.0 ? 2 : 3; f = vec3(0.0, sign(r.y), 0.0); u = vec3(0.0, 0.0, 1.0); }
-  else { face = r.z > 0.0 ? 4 : 5; f = vec3(0.0, 0.0, sign(r.z)); u = vec3(0.0, 1.0, 0.0); }
-  vec3 right = cross(f, u);
-  vec2 uv = (vec2(dot(r, right), dot(r, u)) / dot(r, f) + 1.0) * 0.5;
-  int size = textureSize(faces, 0).x;
-  vec4 c = viewpoint.w > 0.5 ? texture(faces, vec3(uv, float(face)))
-                       : texelFetch(faces, ivec3(clamp(ivec2(uv * float(size)), ivec2(0), ivec2(size - 1)), face), 0);
-  out_colour = tint.w > 0.0 ? vec4(c.rgb * tint.rgb, 1.0) : c;
-}""")
+    sources.define(info, OUTPUT_POSITION=shaders.POSITION, MIRROR_DEPTH_BIAS=shaders.MIRROR_DEPTH_BIAS)
+    info.vertex_source(sources.compose("envmap_vertex"))
+    info.fragment_source(sources.compose("envmap_fragment"))
     return gpu.shader.create_from_info(info)
+
+
+def mirror_batch(positions, normals):
+    """A reflector's triangles (3 vertices each, unindexed) with their shading normals."""
+    attrs = {"pos": np.asarray(positions, np.float32), "nor": np.asarray(normals, np.float32)}
+    return batch_for_shader(mirror_shader(), "TRIS", attrs)
 
 
 def composite(view_proj, eye, mirrors, faces, mode):
@@ -91,12 +81,13 @@ def composite(view_proj, eye, mirrors, faces, mode):
     sh = mirror_shader()
     sh.bind()
     sh.uniform_float("view_proj", as_matrix(view_proj))
-    sh.uniform_float("viewpoint", (*np.asarray(eye, float), 1.0 if mode == shaders.SHADED else 0.0))
+    sh.uniform_float("viewpoint", tuple(np.asarray(eye, float)))
+    sh.uniform_int("output_mode", int(mode))
     sh.uniform_sampler("faces", faces)
     gpu.state.depth_test_set("LESS_EQUAL")
     gpu.state.depth_mask_set(True)  # the nearest mirror surface wins, not the last drawn
     for batch, tint in mirrors:
-        sh.uniform_float("tint", (*tint[:3], 1.0) if mode == shaders.SHADED else (0.0, 0.0, 0.0, 0.0))
+        sh.uniform_float("tint", tuple(tint[:3]))
         batch.draw(sh)
     gpu.state.depth_test_set("NONE")
     gpu.state.depth_mask_set(False)

@@ -13,47 +13,13 @@ The caller draws the rest of the scene (Blender's viewport, or the offscreen ren
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import gpu
 import numpy as np
 from gpu_extras.batch import batch_for_shader
-from mathutils import Matrix
 
+from ...core.settings import MAX_BOUNCES
 from . import shaders
-
-LIGHT = (0.3, -0.4, 0.87, 0.35)  # towards the light, and the ambient share
-
-
-def as_matrix(m: np.ndarray) -> Matrix:
-    """A numpy 4x4 (row-major, column vectors) as the Matrix gpu's uniform_float takes for a MAT4."""
-    return Matrix(np.asarray(m, np.float64).tolist())
-
-
-@dataclass
-class Surface:
-    """A material's uniforms; a reflector seen in a reflection is a portal (its index)."""
-
-    colour: tuple = (0.8, 0.8, 0.8, 1.0)
-    image: object | None = None  # GPUTexture
-    portal: int = -1
-
-
-@dataclass
-class DrawItem:
-    """A batch of reflected triangles of one layer and material."""
-
-    batch: object
-    layer: tuple  # the reflector sequence; the first is where the triangles may show
-    surface: Surface
-    shader: str = "virtual"  # "virtual", "blend" (data: BlendUniforms) or "gpu" (data: gpu_morph.GpuDraw)
-    data: object = None
-
-
-@dataclass
-class BlendUniforms:
-    corners: object  # GPUTexture of corner projections
-    params: object  # GPUUniformBuf: shaders.reflected_blend's BlendParams
+from .draw_items import DrawItem, as_matrix
 
 
 class _Target:
@@ -78,9 +44,6 @@ class _Target:
         with self.fb.bind():
             self.fb.read_depth(0, 0, w, h, data=gpu.types.Buffer("FLOAT", w * h, out))
         return out.reshape(h, w)
-
-
-MAX_LEVELS = 4
 
 
 class Levels:
@@ -111,14 +74,8 @@ class ReflectionRenderer:
         return self._ids, self._levels
 
     @staticmethod
-    def reflector_batch(positions, triangles, kind="id", normals=None):
-        """A reflector's triangles for the id pass, the composite, or (with normals) the
-        environment-map baseline."""
-        if kind == "envmap":
-            from . import envmap
-
-            attrs = {"pos": np.asarray(positions, np.float32), "nor": np.asarray(normals, np.float32)}
-            return batch_for_shader(envmap.mirror_shader(), "TRIS", attrs)
+    def reflector_batch(positions, triangles, kind="id"):
+        """A reflector's triangles for the id pass (``kind`` "id") or the composite ("mirror")."""
         shader = shaders.reflector_id() if kind == "id" else shaders.mirror()
         return batch_for_shader(shader, "TRIS", {"pos": np.asarray(positions, np.float32)},
                                 indices=np.asarray(triangles, np.int32))
@@ -136,7 +93,7 @@ class ReflectionRenderer:
             sh.bind()
             sh.uniform_float("view_proj", vp)
             for index, batch in reflectors:
-                sh.uniform_float("reflector", float(index))
+                sh.uniform_int("reflector", int(index))
                 batch.draw(sh)
         for level, fb in enumerate(target.fbs):
             with fb.bind():
@@ -152,29 +109,23 @@ class ReflectionRenderer:
         return target
 
     def _draw_item(self, item: DrawItem, vp, ids_texture, portals, level, mode):
-        from . import gpu_morph
-
-        sh = {"blend": shaders.reflected_blend, "gpu": gpu_morph.draw_shader}.get(item.shader, shaders.reflected_virtual)()
+        sh = item.shader
         sh.bind()
         sh.uniform_float("view_proj", vp)
+        sh.uniform_int("layer_first", int(item.layer[0]))
+        sh.uniform_int("layer_last", int(item.layer[-1]))
+        sh.uniform_int("layer_bounce", int(level))
         # A portal on the last level leads nowhere: it stays a portal (black), as rays that
         # would need one more bounce.
-        sh.uniform_float("layer_info", (float(item.layer[0]), float(item.layer[-1]), float(item.surface.portal),
-                                        1.0 if level else -1.0))
+        sh.uniform_int("surface_portal", int(item.surface.portal))
         sh.uniform_sampler("ids", ids_texture)
         sh.uniform_sampler("portals", portals)
-        set_surface(sh, item.surface, mode, self._white_texture())
-        if item.shader == "blend":
-            sh.uniform_sampler("corners", item.data.corners)
-            sh.uniform_block("blend", item.data.params)
-        elif item.shader == "gpu":
-            d = item.data
-            sh.uniform_sampler("triangles", d.mesh.triangles)
-            for name, image in d.outputs.items():
-                sh.uniform_sampler(name, image)
-            item.batch.draw_range(sh, elem_start=d.start, elem_count=d.count)
-            return
-        item.batch.draw(sh)
+        shaders.set_surface(sh, item.surface, mode, self._white_texture())
+        item.bind(sh)
+        if item.elements is None:
+            item.batch.draw(sh)
+        else:
+            item.batch.draw_range(sh, elem_start=item.elements[0], elem_count=item.elements[1])
 
     def visible_reflectors(self, scene_depth: np.ndarray) -> np.ndarray:
         """Which reflector each pixel shows after the last id pass, -1 where none or where the
@@ -193,23 +144,16 @@ class ReflectionRenderer:
         sh = shaders.mirror()
         sh.bind()
         sh.uniform_float("view_proj", as_matrix(view_proj))
-        for level in range(MAX_LEVELS):
+        for level in range(MAX_BOUNCES):
             k = min(level, levels.count - 1)  # unused levels repeat the last (never read)
             sh.uniform_sampler(f"colour{level}", levels.colours[k])
             sh.uniform_sampler(f"portal{level}", levels.portals[k])
         sh.uniform_int("levels", levels.count)
+        sh.uniform_int("passthrough", int(passthrough))
         gpu.state.depth_test_set("LESS_EQUAL")
         gpu.state.depth_mask_set(True)  # the nearest mirror surface wins, not the last drawn
         for batch, tint in mirrors:
-            sh.uniform_float("tint", (0.0, 0.0, 0.0, 0.0) if passthrough else (*tint[:3], 1.0))
+            sh.uniform_float("tint", tuple(tint[:3]))
             batch.draw(sh)
         gpu.state.depth_test_set("NONE")
         gpu.state.depth_mask_set(False)
-
-
-def set_surface(sh, surface: Surface, mode: int, white):
-    sh.uniform_float("colour", tuple(surface.colour))
-    sh.uniform_float("light_dir", LIGHT)
-    sh.uniform_int("output_mode", int(mode))
-    sh.uniform_int("use_image", int(surface.image is not None))
-    sh.uniform_sampler("image", surface.image if surface.image is not None else white)

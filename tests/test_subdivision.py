@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from addon.core.reflected import BOUNDARY_PIXELS, EDGE_PIXELS, ReflectedMesh, straddling, subdivide
+from addon.core.subdivision import BOUNDARY_PIXELS, EDGE_PIXELS, ReflectedMesh, straddling, subdivide
 
 
 def _one(spacing):

@@ -1,0 +1,189 @@
+"""The GPU path: every reflected vertex, static or moving, projected and blended in a compute
+shader each frame (glsl/morph_compute.glsl: projection.newton + morph.combine), then drawn by
+triangle (glsl/morphed_vertex.glsl).
+
+Per frame the CPU only fills a uniform buffer per layer and mesh (gpu_layout.MORPH_PARAMS: the
+eye, the cell's corners and weights) and the object matrices; textures change when an eye
+enters another cell (the corners' ray maps and seed grids: GpuCell) or when a mesh deforms (its
+vertices: GpuMesh). Rigid motion is the model matrix. GpuScene holds what every viewport shares,
+GpuPath is one viewport's (the cell its eye is in).
+"""
+
+from __future__ import annotations
+
+import weakref
+from dataclasses import dataclass
+from functools import partial
+
+import gpu
+import numpy as np
+from gpu_extras.batch import batch_for_shader
+
+from ...core import projection
+from ...core.gpu_data import SEED_GRID, GpuLocations, agree_angle, camera_values, cell_values, flag_invalid
+from ...core.gpu_layout import MESH_TRIANGLE, MESH_VERTEX, MORPH_PARAMS, MORPHED_VERTEX, RAY_SEGMENT, SEED_CELL
+from ...core.grid import CELL_CORNERS
+from . import shaders
+from .draw_items import DrawItem, Geometry, as_matrix
+from .textures import array_texture, row_image, row_texture, volume_texture
+
+
+def _bind_morphed(triangles, morphed, sh):
+    sh.uniform_sampler("triangles", triangles)
+    sh.uniform_sampler("morphed", morphed)
+
+
+@dataclass
+class GpuLayerData:
+    maps: object  # 2D array texture: per corner, the ray maps of the layer's path (RaySegment texels)
+    seeds: object  # 3D texture: per corner, the coarse and fine seed grids (SeedCell records)
+    has_layer: np.ndarray  # (8,) 1 where the corner has the layer
+    cameras: dict  # gpu_layout.MAP_CAMERA values of the corners' maps of the layer's first reflector
+
+
+class GpuCell:
+    """The textures of one cell's 8 corners, per layer."""
+
+    def __init__(self, cache, locations: GpuLocations, cell):
+        self.key = cell.cell
+        corners = cell.corners.tolist()
+        per_location = {i: locations.at(i) for i in dict.fromkeys(corners)}
+        self.layers = sorted({l for d in per_location.values() for l in d}, key=lambda l: (len(l), l))
+        w = cache.settings.ray_map
+        # A corner without the layer: no valid cell.
+        empty_maps = RAY_SEGMENT.pack(start=np.zeros((w * w, 3)), path_before=np.zeros(w * w),
+                                      direction=np.zeros((w * w, 3)), length=flag_invalid(np.zeros(w * w), False))
+        empty_maps = np.moveaxis(empty_maps.reshape(w, w, -1, 4), 2, 0)
+        empty_seeds = np.zeros((2,) + (SEED_GRID,) * 3 + (SEED_CELL.texels, 4), np.float32)
+        self.data: dict[tuple, GpuLayerData] = {}
+        for layer in self.layers:
+            path = [layer[:k] for k in range(1, len(layer) + 1)]  # first bounce first
+            maps = [per_location[i][l].segments if l in per_location[i] else empty_maps for i in corners for l in path]
+            seeds = [per_location[i][layer].seeds if layer in per_location[i] else empty_seeds for i in corners]
+            # Seeds of all corners stacked along z (coarse grids, then fine ones); each cell's
+            # texels side by side along x.
+            s = np.stack(seeds, axis=1)  # (2, 8, G, G, G, texels, 4) as [grid, corner, z, y, x, k]
+            s = s.reshape(2 * CELL_CORNERS * SEED_GRID, SEED_GRID, SEED_GRID * SEED_CELL.texels, 4)
+            self.data[layer] = GpuLayerData(
+                array_texture(np.concatenate(maps)), volume_texture(s),
+                np.array([float(layer in per_location[i]) for i in corners]),
+                camera_values([cache.location(i).rays.cameras[layer[0]] for i in corners]))
+
+
+@dataclass
+class GpuMesh:
+    """One object's reflected geometry on the GPU (object space)."""
+
+    geometry: Geometry
+    vertices: object  # row texture of MeshVertex records
+    triangles: object  # row texture of MeshTriangle records
+    batch: object  # non-indexed, 3 vertices per triangle
+    outputs: dict  # layer -> row image of MorphedVertex records, written by the compute morph
+
+    @classmethod
+    def upload(cls, geometry: Geometry) -> "GpuMesh":
+        mesh = geometry.mesh
+        vertices = MESH_VERTEX.pack(position=mesh.positions, normal=mesh.attributes["normal"], uv=mesh.attributes["uv"],
+                                    owner=geometry.vertex_owner())
+        triangles = MESH_TRIANGLE.pack(vertices=mesh.triangles)
+        corner = np.tile(np.arange(3, dtype=np.float32), len(mesh.triangles))
+        batch = batch_for_shader(shaders.reflected_morphed(), "TRIS", {"corner": corner})
+        return cls(geometry, row_texture(vertices), row_texture(triangles), batch, {})
+
+    @property
+    def count(self) -> int:
+        return len(self.geometry.mesh.positions)
+
+    def output(self, layer):
+        if layer not in self.outputs:
+            self.outputs[layer] = row_image(self.count * MORPHED_VERTEX.texels)
+        return self.outputs[layer]
+
+
+class GpuScene:
+    """What every viewport of the GPU path shares: the meshes, each location's GPU data, the
+    cells in use."""
+
+    name = "GPU"
+    description = "GPU: every vertex morphed each frame"
+
+    def __init__(self, cache, static: Geometry, moving: dict[str, Geometry]):
+        self.cache = cache
+        self.locations = GpuLocations(cache, cache.resident)
+        self.static = GpuMesh.upload(static)
+        self.moving = {name: GpuMesh.upload(g) for name, g in moving.items()}
+        self._cells = weakref.WeakValueDictionary()  # cell -> GpuCell, while a viewport draws it
+        self.cells_prepared = 0  # cells made ready to draw (each a cell change's cost)
+        self.prefetched = None  # the future of the latest cell's neighbours' data
+        self._params = gpu.types.GPUUniformBuf(gpu.types.Buffer("FLOAT", MORPH_PARAMS.floats,
+                                                                np.zeros(MORPH_PARAMS.floats, np.float32)))
+
+    def path(self) -> "GpuPath":
+        return GpuPath(self)
+
+    def cell(self, cell) -> GpuCell:
+        ready = self._cells.get(cell.cell)
+        if ready is None:
+            ready = GpuCell(self.cache, self.locations, cell)
+            self._cells[cell.cell] = ready
+            self.cells_prepared += 1
+            self.prefetched = self.locations.prefetch(self.cache.neighbours(cell))
+        return ready
+
+    def close(self):
+        pass  # nothing queued of its own: the neighbours' data runs on the engine's background thread
+
+    def morph(self, gpu_cell: GpuCell, cell, eye, meshes) -> list[DrawItem]:
+        """Dispatch the morph of every (mesh, matrix) for each layer and return what to draw."""
+        cache = self.cache
+        box_lo, box_hi = cache.box
+        fine_lo, fine_hi = self.locations.fine
+        values = cell_values(cache.grid.locations()[cell.corners], cell.weights, eye)
+        sh = shaders.morph_compute()
+        drawn = shaders.reflected_morphed()
+        items = []
+        for layer in gpu_cell.layers:
+            data = gpu_cell.data[layer]
+            params = MORPH_PARAMS.pack(
+                cell=values, camera=data.cameras, has_layer=data.has_layer, box_lo=box_lo, box_hi=box_hi,
+                fine_lo=fine_lo, fine_hi=fine_hi, vertex_count=0, bounces=len(layer), last_reflector=layer[-1],
+                trivial_distance=projection.trivial_distance(box_lo, box_hi), agree_angle=agree_angle(cache, cell, layer))
+            for gmesh, matrix in meshes:
+                MORPH_PARAMS.set(params, vertex_count=gmesh.count)
+                self._params.update(gpu.types.Buffer("FLOAT", MORPH_PARAMS.floats, params))
+                output = gmesh.output(layer)
+                sh.bind()
+                sh.uniform_block("P", self._params)
+                sh.uniform_float("model", as_matrix(matrix))
+                sh.uniform_sampler("maps", data.maps)
+                sh.uniform_sampler("seeds", data.seeds)
+                sh.uniform_sampler("vertices", gmesh.vertices)
+                sh.image("morphed", output)
+                gpu.compute.dispatch(sh, -(-gmesh.count // shaders.LOCAL_SIZE), 1, 1)
+                bind = partial(_bind_morphed, gmesh.triangles, output)
+                for g, sl in gmesh.geometry.group_slices():
+                    items.append(DrawItem(gmesh.batch, layer, gmesh.geometry.surfaces[g], drawn, bind,
+                                          (3 * sl.start, 3 * (sl.stop - sl.start))))
+        return items
+
+
+class GpuPath:
+    """One viewport's GPU path."""
+
+    def __init__(self, scene: GpuScene):
+        self.scene = scene
+        self._cell: GpuCell | None = None
+
+    def update(self, eye, objects) -> list[DrawItem]:
+        """What to draw for ``eye``; ``objects`` maps names to objects (moving ones' matrices)."""
+        scene = self.scene
+        eye = np.asarray(eye, np.float64)
+        cell = scene.cache.locate(eye)
+        if self._cell is None or self._cell.key != cell.cell:
+            self._cell = scene.cell(cell)
+        meshes = [(scene.static, np.eye(4))]
+        for name, gmesh in scene.moving.items():
+            ob = objects.get(name)
+            if ob is not None:
+                meshes.append((gmesh, np.array(ob.matrix_world)))
+        return scene.morph(self._cell, cell, eye, meshes)

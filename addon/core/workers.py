@@ -1,0 +1,58 @@
+"""The engine's threads, owned in one place: a pool that splits big numpy and Embree work over
+the cores (both release the GIL, so threads scale), and one background thread that loads and
+projects ahead of the eye. Created on first use; ``close()`` ends them (the add-on calls it on
+unregister), and a later use starts them again."""
+
+from __future__ import annotations
+
+import os
+import threading
+from concurrent.futures import Future, ThreadPoolExecutor
+
+import numpy as np
+
+# Work on fewer items than this stays on the calling thread; more is split over the cores.
+PARALLEL_MIN = 20_000
+_MAX_WORKERS = 8
+
+
+class Workers:
+    def __init__(self):
+        self._pool: ThreadPoolExecutor | None = None
+        self._background: ThreadPoolExecutor | None = None
+        self._lock = threading.Lock()
+
+    def background(self, fn, *args) -> Future:
+        """Run ``fn(*args)`` on the background thread, after what was queued there before."""
+        with self._lock:
+            if self._background is None:
+                self._background = ThreadPoolExecutor(max_workers=1, thread_name_prefix="reflmorph-background")
+            return self._background.submit(fn, *args)
+
+    def split(self, fn, items: np.ndarray) -> list:
+        """``fn`` of slices of ``items``, in threads when there are many: the list of results
+        (one result, of all items, when there are few)."""
+        workers = min(os.cpu_count() or 1, _MAX_WORKERS)
+        if len(items) < PARALLEL_MIN or workers == 1:
+            return [fn(items)]
+        with self._lock:
+            if self._pool is None:
+                self._pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="reflmorph")
+            pool = self._pool
+        return list(pool.map(fn, np.array_split(items, workers)))
+
+    def close(self):
+        """Cancel what is queued, let what runs finish, and end the threads."""
+        with self._lock:
+            pools, self._pool, self._background = (self._pool, self._background), None, None
+        for pool in pools:
+            if pool is not None:
+                pool.shutdown(wait=True, cancel_futures=True)
+
+
+WORKERS = Workers()
+
+
+def close():
+    """End the engine's threads (see Workers.close)."""
+    WORKERS.close()
