@@ -27,6 +27,7 @@ from . import morph
 from .gpu_layout import CORNER_PROJECTION, RAY_SEGMENT, SEED_CELL
 from .grid import CELL_CORNERS
 from .lru import Lru
+from .patches import PatchTable
 from .projection import LocationProjector, pixel_gradient
 
 SEED_GRID = 32
@@ -75,16 +76,8 @@ def gpu_layers(projector: LocationProjector, fine, grid: int = SEED_GRID) -> lis
     centres = np.concatenate([seed_centres(b, grid) for b in boxes])
     projections = projector.project(centres)
     table = projector.patches
-    n = table.size - 1
     out = []
     for l, (layer, p) in enumerate(zip(projector.layers, projections)):
-        tex = np.nan_to_num(table.texels[l])
-        cell_valid = np.zeros(tex.shape[:2], bool)
-        cell_valid[:n, :n] = table.valid[l * n * n:(l + 1) * n * n].reshape(n, n)
-        records = RAY_SEGMENT.pack(start=tex[..., 0:3].reshape(-1, 3), path_before=tex[..., 6].ravel(),
-                                   direction=tex[..., 3:6].reshape(-1, 3),
-                                   length=flag_invalid(tex[..., 7], cell_valid).ravel())
-        segments = np.moveaxis(records.reshape(tex.shape[0], tex.shape[1], -1, 4), 2, 0)
         status = np.full(len(centres), SEED_NONE, np.float32)
         start = np.zeros((len(centres), 2), np.float32)
         gradient = np.zeros((len(centres), 2, 3), np.float32)
@@ -96,8 +89,19 @@ def gpu_layers(projector: LocationProjector, fine, grid: int = SEED_GRID) -> lis
         has = seed >= 0
         start[rest[has]], status[rest[has]] = projector.seed_pixel[seed[has]], SEED_CLOSEST
         seeds = SEED_CELL.pack(pixel=start, status=status, pixel_gradient=gradient)
-        out.append(GpuLayer(layer, np.ascontiguousarray(segments), seeds.reshape((2,) + (grid,) * 3 + seeds.shape[1:])))
+        out.append(GpuLayer(layer, ray_segments(table, l), seeds.reshape((2,) + (grid,) * 3 + seeds.shape[1:])))
     return out
+
+
+def ray_segments(table: PatchTable, l: int) -> np.ndarray:
+    """Layer ``l``'s ray map as RaySegment records, (TEXELS_PER_RAY_SEGMENT, W, W, 4)."""
+    tex = np.nan_to_num(table.texels[l])
+    n = table.size - 1
+    cell_valid = np.zeros(tex.shape[:2], bool)
+    cell_valid[:n, :n] = table.valid[l * n * n:(l + 1) * n * n].reshape(n, n)
+    records = RAY_SEGMENT.pack(start=tex[..., 0:3].reshape(-1, 3), path_before=tex[..., 6].ravel(),
+                               direction=tex[..., 3:6].reshape(-1, 3), length=flag_invalid(tex[..., 7], cell_valid).ravel())
+    return np.ascontiguousarray(np.moveaxis(records.reshape(tex.shape[0], tex.shape[1], -1, 4), 2, 0))
 
 
 class GpuLocations:
