@@ -66,11 +66,11 @@ class _Frame:
         self.offscreen = gpu.types.GPUOffScreen(*FRAME, format="RGBA32F")
         self._pixel = np.zeros(4, np.float32)
 
-    def __call__(self, eye):
+    def __call__(self, eye, viewport=None):
         """(CPU seconds to submit, total seconds with the GPU done)."""
         t = time.perf_counter()
         with self.offscreen.bind():
-            self.view.draw(self.view_proj, FRAME, np.asarray(eye), self.objects)
+            self.view.draw(self.view_proj, FRAME, np.asarray(eye), self.objects, viewport=viewport)
             submitted = time.perf_counter()
             fb = self.gpu.state.active_framebuffer_get()
             fb.read_color(0, 0, 1, 1, 4, 0, "FLOAT", data=self.gpu.types.Buffer("FLOAT", 4, self._pixel))
@@ -131,7 +131,12 @@ def _one_size(n: int, dynamic: bool, folder: Path):
         with _dispatch_skipped(frame.gpu):
             uniforms = np.median([_timed(lambda: view.items(e, frame.objects)) for e in eyes[1:]])
         change = frame(other)[1]
+        # Two viewports, eyes in neighbouring cells, both redrawn: each keeping its own cell, and
+        # (as before each viewport had its own) one state for both, which re-prepares a cell per draw.
+        pairs = {key: np.median([frame(eyes[1], key[0])[1] + frame(other, key[1])[1] for _ in range(3)])
+                 for key in (("left", "right"), ("both", "both"))}
         out[path] = dict(setup=setup, first=first, cpu=cpu, total=total, change=change, own=own, uniforms=uniforms,
+                         two_views=pairs["left", "right"], two_views_shared=pairs["both", "both"],
                          triangles=len(view.static_geometry.mesh.triangles) + sum(
                              len(g.mesh.triangles) for g in view.moving_geometry.values()),
                          vertices=len(view.static_geometry.mesh.positions) + sum(
@@ -181,15 +186,14 @@ def _morph_rates(n: int, folder: Path):
     bpy.ops.reflmorph.build_cache()
     cache = load_cache(scn.cache_path())
     view = ReflectionView(bpy.context, cache, path="GPU")
-    gmesh = view.gpu_meshes["Floor"]
+    gmesh = view.scene.moving["Floor"]
     objects = bpy.context.scene.objects
     eyes = [np.array([4.7 + 0.02 * k, 0.02 * k, 0.4]) for k in range(4)]
     view.items(eyes[0], objects)  # the cell's textures
 
     def gpu_frame(e):
         view.items(e, objects)
-        out = gmesh.output((0,))["morphed"]
-        out.read()  # waits for the compute pass
+        gmesh.output((0,)).read()  # waits for the compute pass
 
     gpu_s = np.median([_timed(lambda: gpu_frame(e)) for e in eyes[1:]])
     points = view.moving_geometry["Floor"].mesh.positions  # identity matrix: object = world space
@@ -226,6 +230,8 @@ def run():
                         row("GPU path: the same, compute shader not run (a real GPU's CPU cost)",
                             p["uniforms"] * 1000, "ms")
                     row(f"{path} path: cell change frame, the cell prepared while the eye approached", p["change"] * 1000, "ms")
+                    row(f"{path} path: two viewports in neighbouring cells, both redrawn", p["two_views"] * 1000, "ms")
+                    row(f"{path} path: the same with one state for both viewports", p["two_views_shared"] * 1000, "ms")
                     row(f"{path} path: first frame after setup ({p['setup']:.2f} s setup)", p["first"] * 1000, "ms")
                 row("GPU path speed-up over CPU path, per frame", r["CPU"]["total"] / r["GPU"]["total"], "x")
                 row("cache load per location", r["load"] * 1000, "ms")

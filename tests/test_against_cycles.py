@@ -1,5 +1,6 @@
-"""The add-on's images against Cycles on the shipped scenes: per mirror pixel, how far (in
-pixels) the ray-traced image shows the point that reflection morphing shows there."""
+"""The add-on's images against Cycles on the shipped scenes, on the CPU and the GPU path: per
+mirror pixel, how far (in pixels) the ray-traced image shows the point that reflection morphing
+shows there."""
 
 import shutil
 
@@ -8,7 +9,10 @@ import pytest
 
 from blender_support import bpy_ready
 
+pytestmark = pytest.mark.slow  # Cycles renders and the four scenes' caches: make test-slow
+
 ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]
+PATHS = ("CPU", "GPU")
 SIZE = (320, 180)
 # (scene, frames, least share of mirror pixels within 1 px of Cycles)
 CASES = [
@@ -37,20 +41,24 @@ def results(tmp_path_factory):
         assert bpy.ops.reflmorph.build_cache() == {"FINISHED"}
         context = bpy.context
         cache = scn.open_current_cache(context)
-        view = ReflectionView(context, cache)
+        views = {path: ReflectionView(context, cache, path=path) for path in PATHS}
+        assert all(view.path == path for path, view in views.items())
         for frame in frames:
             context.scene.frame_set(frame)
             truth = render_positions(context.scene, size=SIZE, reflections=context.scene.reflmorph.bounces)
-            for kind in ("morph", "envmap"):
-                f = render_camera(context, cache, size=SIZE, view=view, mode=shaders.POSITION, reflections=kind)
-                out[name, frame, kind] = truth.error_of(f.colour)
+            for path, view in views.items():
+                f = render_camera(context, cache, size=SIZE, view=view, mode=shaders.POSITION)
+                out[name, frame, path] = truth.error_of(f.colour)
+            f = render_camera(context, cache, size=SIZE, view=views["CPU"], mode=shaders.POSITION, reflections="envmap")
+            out[name, frame, "envmap"] = truth.error_of(f.colour)
     return out
 
 
+@pytest.mark.parametrize("path", PATHS)
 @pytest.mark.parametrize("name, frames, least", CASES)
-def test_morphing_agrees_with_cycles(results, name, frames, least):
+def test_morphing_agrees_with_cycles(results, name, frames, least, path):
     for frame in frames:
-        e = results[name, frame, "morph"]
+        e = results[name, frame, path]
         assert e.mask.sum() > 1000
         assert e.share_within(1.0) >= least, (frame, e.share_within(1.0))
         # No reflection where the mirror shows only the sky (two images blended, torn patches).
@@ -61,9 +69,10 @@ def _clipped_mean(e, cap=9.0):
     return float(np.minimum(e.pixels[e.mask], cap).mean())
 
 
+@pytest.mark.parametrize("path", PATHS)
 @pytest.mark.parametrize("name", ["sphere_mirror", "moving_object"])
-def test_environment_map_is_ten_times_worse(results, name):
+def test_environment_map_is_ten_times_worse(results, name, path):
     for frame in (1, 30):
-        morph, env = results[name, frame, "morph"], results[name, frame, "envmap"]
+        morph, env = results[name, frame, path], results[name, frame, "envmap"]
         assert _clipped_mean(env) >= 10 * _clipped_mean(morph)
         assert env.share_within(1.0) < 0.1

@@ -27,11 +27,16 @@ def _mirror_scene(bpy, tmp_path, name="scene"):
 
 
 def test_register_unregister_twice(bpy):
+    import threading
+
     import addon
     from addon.blender import live
+    from addon.core.workers import WORKERS
 
     for _ in range(2):
+        WORKERS.background(lambda: None).result()  # the engine's threads are running
         addon.unregister()
+        assert not [t for t in threading.enumerate() if t.name.startswith("reflmorph")]  # and end with it
         assert not hasattr(bpy.types.Scene, "reflmorph")
         assert live.on_depsgraph_update not in bpy.app.handlers.depsgraph_update_post
         assert not hasattr(bpy.types, "REFLMORPH_OT_build_cache") and not hasattr(bpy.types, "REFLMORPH_PT_sidebar")
@@ -152,6 +157,7 @@ def test_corrupt_cache_is_reported_then_rebuilt(bpy, tmp_path):
     load_cache(tmp_path / "scene.reflmorph").project(np.array([[2.0, 0.5, 0.5]]), 3)
 
 
+@pytest.mark.slow  # a Cycles render
 def test_error_map_against_cycles(bpy, tmp_path):
     bpy.ops.mesh.primitive_plane_add(size=10.0, location=(0, 0, -1.0))  # something for the mirror to show
     _mirror_scene(bpy, tmp_path)

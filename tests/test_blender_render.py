@@ -1,8 +1,9 @@
-"""The offscreen drawing path against exact ray tracing: a small red ball reflected in a sphere
-and in a planar mirror lands where the exact reflection puts it (512 x 512), only on the mirror,
-and an object in front of the mirror hides it."""
+"""The offscreen drawing path against exact ray tracing, on the CPU path and on the GPU path: a
+small red ball reflected in a sphere and in a planar mirror lands where the exact reflection puts
+it (512 x 512), only on the mirror, and an object in front of the mirror hides it."""
 
 import numpy as np
+import pytest
 
 from blender_support import add_box, add_camera, add_sphere, add_volume, bpy_ready, pixel_rays, red
 from validation.exact import trace_reflection
@@ -11,17 +12,27 @@ SIZE = (512, 512)
 BALL = ((1.6, -1.5, 0.6), 0.2)
 
 
+PATHS = ("CPU", "GPU")
+
+
 def _render(bpy, tmp_path):
+    """The camera's frame drawn by each path (by name), and the frame's pixel rays."""
     from addon.blender import scene as scn
     from addon.blender.render import camera_matrices, render_camera
+    from addon.blender.view import ReflectionView
     from addon.core import load_cache
 
     bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "render.blend"))
     assert bpy.ops.reflmorph.build_cache() == {"FINISHED"}
-    frame = render_camera(bpy.context, load_cache(scn.cache_path()), size=SIZE)
+    cache = load_cache(scn.cache_path())
+    frames = {}
+    for path in PATHS:
+        view = ReflectionView(bpy.context, cache, path=path)
+        assert view.path == path
+        frames[path] = render_camera(bpy.context, cache, size=SIZE, view=view)
     view_proj, eye = camera_matrices(bpy.context.scene, bpy.context.scene.camera, *SIZE,
                                      bpy.context.evaluated_depsgraph_get())
-    return frame, pixel_rays(view_proj, eye, *SIZE)
+    return frames, pixel_rays(view_proj, eye, *SIZE)
 
 
 def _sphere_scene(bpy):
@@ -37,21 +48,22 @@ def _centroid(mask):
     return np.array([x.mean(), y.mean()])
 
 
-def _check_ball(frame, rays, mirror):
+def _check_ball(frames, rays, mirror):
     exact = trace_reflection(*rays, mirror, [BALL]).reshape(SIZE[1], SIZE[0]) == 0
-    ours = red(frame.colour)
     assert exact.sum() > 150  # the reflection covers a real area
-    assert np.linalg.norm(_centroid(ours) - _centroid(exact)) <= 2.0
-    overlap = (ours & exact).sum() / (ours | exact).sum()
-    assert overlap >= 0.8
-    assert np.all(frame.reflector_ids[ours] == 0)  # red only on the mirror (the ball is out of view)
+    for path, frame in frames.items():
+        ours = red(frame.colour)
+        assert np.linalg.norm(_centroid(ours) - _centroid(exact)) <= 2.0, path
+        overlap = (ours & exact).sum() / (ours | exact).sum()
+        assert overlap >= 0.8, path
+        assert np.all(frame.reflector_ids[ours] == 0), path  # red only on the mirror (the ball is out of view)
 
 
 def test_sphere_mirror(tmp_path):
     bpy = bpy_ready()
     _sphere_scene(bpy)
-    frame, rays = _render(bpy, tmp_path)
-    _check_ball(frame, rays, ("sphere", (0, 0, 0), 1.0))
+    frames, rays = _render(bpy, tmp_path)
+    _check_ball(frames, rays, ("sphere", (0, 0, 0), 1.0))
 
 
 def test_planar_mirror(tmp_path):
@@ -62,8 +74,8 @@ def test_planar_mirror(tmp_path):
     add_sphere(bpy, "Ball", *BALL, (1, 0, 0, 1))
     add_camera(bpy, (5.0, 0.3, 0.4), (0, 0, 0))
     add_volume(bpy, (5.0, 0.3, 0.4), 0.25, (2, 2, 2))
-    frame, rays = _render(bpy, tmp_path)
-    _check_ball(frame, rays, ("rect", (0, 0, 0), (1, 0, 0), (0, 0, 1.5), (0, 1.5, 0)))
+    frames, rays = _render(bpy, tmp_path)
+    _check_ball(frames, rays, ("rect", (0, 0, 0), (1, 0, 0), (0, 0, 1.5), (0, 1.5, 0)))
 
 
 def test_an_object_in_front_hides_the_reflection(tmp_path):
@@ -74,10 +86,11 @@ def test_an_object_in_front_hides_the_reflection(tmp_path):
     (A,), _ = sphere_reflection((0, 0, 0), 1.0, (5.0, 0.0, 0.4), np.array([BALL[0]]))
     eye = np.array([5.0, 0.0, 0.4])
     add_box(bpy, "Screen", tuple(eye + 0.35 * (A - eye)), (0.05, 0.4, 0.4), (0, 1, 0, 1))
-    frame, rays = _render(bpy, tmp_path)
-    green = (frame.colour[..., 1] > 0.05) & (frame.colour[..., 0] < 0.01)
-    assert green.sum() > 1000
-    assert red(frame.colour).sum() == 0
+    frames, rays = _render(bpy, tmp_path)
+    for frame in frames.values():
+        green = (frame.colour[..., 1] > 0.05) & (frame.colour[..., 0] < 0.01)
+        assert green.sum() > 1000
+        assert red(frame.colour).sum() == 0
 
 
 def test_mirror_seen_in_a_mirror(tmp_path):
@@ -90,29 +103,45 @@ def test_mirror_seen_in_a_mirror(tmp_path):
     add_camera(bpy, (4.0, 0.3, 0.2), (0, 0, 0), lens=35)
     add_volume(bpy, (4.0, 0.3, 0.2), 0.15, (2, 2, 2))
     bpy.context.scene.reflmorph.bounces = 2
-    frame, rays = _render(bpy, tmp_path)
-    ours = red(frame.colour)
+    frames, rays = _render(bpy, tmp_path)
     # Exact: the ball in the near mirror (x = 0), and its image across the far one (x = 6) in it.
     near = ("rect", (0, 0, 0), (1, 0, 0), (0, 0, 1.5), (0, 1.5, 0))
     first = trace_reflection(*rays, near, [((3.0, -0.9, 0.5), 0.2)])
     second = trace_reflection(*rays, near, [((9.0, -0.9, 0.5), 0.2)])
     exact = ((first == 0) | (second == 0)).reshape(SIZE[1], SIZE[0])
     assert (second == 0).sum() > 30
-    overlap = (ours & exact).sum() / (ours | exact).sum()
-    assert overlap >= 0.75
+    for path, frame in frames.items():
+        ours = red(frame.colour)
+        overlap = (ours & exact).sum() / (ours | exact).sum()
+        assert overlap >= 0.75, path
 
 
-def test_cell_planned_ahead_draws_as_one_planned_on_entry(tmp_path):
-    """CPU path: a cell prepared in the background while the camera dollies towards it draws
-    the same image as a view that prepares it on entry."""
+@pytest.fixture(scope="module")
+def two_cells(tmp_path_factory):
+    """A .blend (and its cache) of the sphere and ball with a sampling volume of two cells along
+    x, the camera in the first."""
     bpy = bpy_ready()
     mirror = add_sphere(bpy, "Mirror", (0, 0, 0), 1.0, (0.9, 0.9, 0.9, 1), 128, 64)
     mirror.reflmorph.reflector = True
     add_sphere(bpy, "Ball", *BALL, (1, 0, 0, 1), 48, 24)
-    camera = add_camera(bpy, (4.7, 0.0, 0.4), (0, 0, 0))
-    add_volume(bpy, (5.0, 0.0, 0.4), 0.25, (3, 2, 2)).scale = (0.5, 0.25, 0.25)  # two cells along x
-    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "dolly.blend"))
+    add_camera(bpy, (4.7, 0.0, 0.4), (0, 0, 0))
+    add_volume(bpy, (5.0, 0.0, 0.4), 0.25, (3, 2, 2)).scale = (0.5, 0.25, 0.25)
+    path = tmp_path_factory.mktemp("two_cells") / "dolly.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
     assert bpy.ops.reflmorph.build_cache() == {"FINISHED"}
+    return path
+
+
+def _open(path):
+    bpy = bpy_ready()
+    bpy.ops.wm.open_mainfile(filepath=str(path))
+    return bpy, bpy.context.scene.camera
+
+
+def test_cell_planned_ahead_draws_as_one_planned_on_entry(two_cells):
+    """CPU path: a cell prepared in the background while the camera dollies towards it draws
+    the same image as a view that prepares it on entry."""
+    bpy, camera = _open(two_cells)
     from addon.blender import scene as scn
     from addon.blender.render import render_camera
     from addon.blender.view import ReflectionView
@@ -131,3 +160,38 @@ def test_cell_planned_ahead_draws_as_one_planned_on_entry(tmp_path):
     fresh = render_camera(bpy.context, cache, size=(256, 256), view=ReflectionView(bpy.context, cache, path="CPU"))
     assert red(planned.colour).sum() > 50  # the ball's reflection
     assert (np.abs(planned.colour - fresh.colour).max(axis=2) > 1e-3).mean() < 1e-3
+
+
+@pytest.mark.parametrize("path", ["CPU", "GPU"])
+def test_viewports_in_neighbouring_cells_keep_their_cells(two_cells, path):
+    """Two viewports whose eyes are in neighbouring cells, redrawn in turn: each keeps its own
+    cell (two cells prepared in all, where one state for both re-prepared one every redraw), a
+    third viewport in either cell shares it, and each draws what a view of its own draws (a CPU
+    one: the two paths draw the same)."""
+    bpy, camera = _open(two_cells)
+    from addon.blender import scene as scn
+    from addon.blender.render import render_camera
+    from addon.blender.view import ReflectionView
+
+    cache = scn.open_current_cache(bpy.context)
+    view = ReflectionView(bpy.context, cache, path=path)
+    assert view.path == path
+    eyes = {"left": np.array([4.75, 0.0, 0.4]), "right": np.array([5.25, 0.0, 0.4])}
+    objects = bpy.context.scene.objects
+    for _ in range(3):
+        for viewport, eye in eyes.items():
+            view.items(eye, objects, viewport)
+    assert view.scene.cells_prepared == 2
+    for _ in range(2):
+        for eye in eyes.values():
+            view.items(eye, objects)  # a third viewport, in the one cell, then in the other
+    assert view.scene.cells_prepared == 2
+    view.retain({"left", "right"})  # the third viewport closed
+    assert set(view._viewports) == {"left", "right"}
+    camera.location = eyes["right"]
+    bpy.context.view_layer.update()
+    right = render_camera(bpy.context, cache, size=(128, 128), view=view, viewport="right")
+    fresh = render_camera(bpy.context, cache, size=(128, 128), view=ReflectionView(bpy.context, cache, path="CPU"))
+    assert view.scene.cells_prepared == 2  # the right viewport drew its kept cell
+    assert red(right.colour).sum() > 5 and (right.reflector_ids == 0).sum() > 1000
+    assert (np.abs(right.colour - fresh.colour).max(axis=2) > 1e-3).mean() < 2e-3

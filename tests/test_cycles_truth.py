@@ -9,6 +9,8 @@ import pytest
 
 from blender_support import add_box, add_camera, add_sphere, bpy_ready, pixel_rays
 
+pytestmark = pytest.mark.slow  # Cycles renders: make test-slow
+
 SIZE = (128, 128)
 BALLS = [("Red", (1.7, -0.6, -0.72), 0.30, (0.8, 0.05, 0.05, 1)),
          ("Green", (-2.0, -1.3, -0.62), 0.40, (0.05, 0.7, 0.1, 1)),

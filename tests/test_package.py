@@ -4,7 +4,10 @@ import os
 import subprocess
 import sys
 import textwrap
+import zipfile
 from pathlib import Path
+
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -17,6 +20,9 @@ SCRIPT = textwrap.dedent("""
     assert addon_utils.check(name)[1], "not enabled"
     assert hasattr(bpy.types, "REFLMORPH_OT_build_cache") and hasattr(bpy.types.Object, "reflmorph")
     import importlib
+    importlib.import_module(name + ".blender.gpu.context").ensure_gpu()
+    shaders = importlib.import_module(name + ".blender.gpu.shaders")
+    shaders.reflected_blend(), shaders.morph_compute()  # the GLSL loads from the installed files
     core = importlib.import_module(name + ".core")
     assert "bl_ext" in core.__name__
     bpy.ops.mesh.primitive_uv_sphere_add(radius=1.0)
@@ -40,11 +46,14 @@ SCRIPT = textwrap.dedent("""
 """)
 
 
+@pytest.mark.slow  # builds the extension and installs it into a fresh Blender: make test-slow
 def test_built_zip_installs_and_runs(tmp_path):
     out = tmp_path / "dist"
     subprocess.run([sys.executable, str(ROOT / "tools" / "build_extension.py"), "--platforms", "linux-x64",
                     "--out", str(out)], check=True, capture_output=True)
     (zip_path,) = out.glob("reflection_morphing-*-linux_x64.zip")
+    shipped = {Path(n).name for n in zipfile.ZipFile(zip_path).namelist() if n.endswith(".glsl")}
+    assert shipped == {p.name for p in (ROOT / "addon" / "blender" / "gpu" / "glsl").glob("*.glsl")}  # the shaders' GLSL
     script = tmp_path / "install.py"
     script.write_text(SCRIPT)
     env = dict(os.environ, BLENDER_USER_RESOURCES=str(tmp_path / "user"))

@@ -147,6 +147,7 @@ def test_scene_rules(name):
         assert not any(ob.reflmorph.dynamic for ob in scene.objects)
 
 
+@pytest.mark.slow  # the full-size caches (test_against_cycles builds them too)
 @pytest.mark.parametrize("name", NAMES)
 def test_scene_builds_its_cache(name, tmp_path):
     from addon.core import load_cache

@@ -28,9 +28,10 @@ def camera_matrices(scene, camera, width, height, depsgraph):
 
 
 def render_camera(context, cache, camera=None, size=None, mode=shaders.SHADED, view: ReflectionView | None = None,
-                  reflections: str = "morph", envmap_size: int = 512) -> Frame:
+                  reflections: str = "morph", envmap_size: int = 512, viewport=None) -> Frame:
     """The camera's view with morphed reflections. ``mode`` POSITION writes world positions
-    (of the diffuse surface seen, directly or in a mirror) instead of colours.
+    (of the diffuse surface seen, directly or in a mirror) instead of colours. ``viewport``:
+    which of the view's viewports draws (each keeps its own cell).
     ``reflections="envmap"`` shows the environment-map baseline on the mirrors instead (one
     cube map per reflector, from its bounding-box centre)."""
     ensure_gpu()
@@ -58,7 +59,7 @@ def render_camera(context, cache, camera=None, size=None, mode=shaders.SHADED, v
             fb.read_depth(0, 0, w, h, data=gpu.types.Buffer("FLOAT", w * h, scene_depth))
         # The reflection passes bind their own targets; the composite goes into the offscreen.
         target = view.renderer.reflections(view_proj, (w, h), view.reflectors,
-                                           view.items(eye, scene.objects) if reflections == "morph" else [],
+                                           view.items(eye, scene.objects, viewport) if reflections == "morph" else [],
                                            background, mode, view.levels)
         if reflections == "envmap":
             probes = [(envmap.render_faces(diffuse, _probe(ob, depsgraph), envmap_size, mode, background), mirror)

@@ -108,11 +108,12 @@ def reflected_info(kind: str, *inputs: str):
     info = gpu.types.GPUShaderCreateInfo()
     _inputs(info, *inputs)
     info.push_constant("MAT4", "view_proj")
+    _colour(info)
+    # After the vectors: Blender pads push constants by the order they come in (128 bytes at most).
     info.push_constant("INT", "layer_first")
     info.push_constant("INT", "layer_last")
     info.push_constant("INT", "layer_bounce")
     info.push_constant("INT", "surface_portal")
-    _colour(info)
     info.fragment_out(1, "VEC4", "out_portal")
     info.sampler(1, "FLOAT_2D", "ids")
     info.sampler(2, "FLOAT_2D", "portals")
