@@ -18,6 +18,9 @@ from addon.blender.gpu.textures import ROW_WIDTH, read_rows, row_image, row_text
 from addon.core.gpu_layout import Field, TexelRecord
 
 LOCAL_SIZE = 64
+# Every kernel's shader, kept to the end: Blender skips binding a shader whose address equals the
+# one bound last, so a new shader allocated where a freed one was would run the freed one.
+_SHADERS = []
 
 _MAIN = """
 #define ARGS_FETCH(k) texelFetch(inputs, row_texel(k), 0)
@@ -65,6 +68,7 @@ class Kernel:
             source = source.replace(old, new)
         info.compute_source(source)
         self.shader = gpu.shader.create_from_info(info)
+        _SHADERS.append(self.shader)
 
     def run(self, maps=None, **values) -> dict:
         """The Results of each vector (Args fields by name, leading axis: vectors)."""
