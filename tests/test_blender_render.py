@@ -13,6 +13,7 @@ BALL = ((1.6, -1.5, 0.6), 0.2)
 
 
 PATHS = ("CPU", "GPU")
+RAY_MAP = 128  # rays per side: a quarter of the default's build and projection, ample at 512 x 512
 
 
 def _render(bpy, tmp_path):
@@ -22,6 +23,7 @@ def _render(bpy, tmp_path):
     from addon.blender.view import ReflectionView
     from addon.core import load_cache
 
+    bpy.context.scene.reflmorph.ray_map = RAY_MAP
     bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "render.blend"))
     assert bpy.ops.reflmorph.build_cache() == {"FINISHED"}
     cache = load_cache(scn.cache_path())
@@ -126,6 +128,7 @@ def two_cells(tmp_path_factory):
     add_sphere(bpy, "Ball", *BALL, (1, 0, 0, 1), 48, 24)
     add_camera(bpy, (4.7, 0.0, 0.4), (0, 0, 0))
     add_volume(bpy, (5.0, 0.0, 0.4), 0.25, (3, 2, 2)).scale = (0.5, 0.25, 0.25)
+    bpy.context.scene.reflmorph.ray_map = RAY_MAP
     path = tmp_path_factory.mktemp("two_cells") / "dolly.blend"
     bpy.ops.wm.save_as_mainfile(filepath=str(path))
     assert bpy.ops.reflmorph.build_cache() == {"FINISHED"}
