@@ -229,16 +229,18 @@ def _eye_derivatives(harness, bounces, edit=None):
 
     names = ("S", "Su", "Sv", "R", "Ru", "Rv")
     args = {f"{k}{j}": "vec3" for j in range(MAX_BOUNCES) for k in names}
-    fill = "\n".join(f"  path.at[{j}].{k} = a.{k}{j};" for j in range(MAX_BOUNCES) for k in names)
+    patches = "\n".join(f"  Patch p{j};\n" + "\n".join(f"  p{j}.{k} = a.{k}{j};" for k in names) for j in range(MAX_BOUNCES))
+    folds = "\n".join(f"  if (count > {j}) eye_motion_bounce(motion, p{j});" for j in range(1, MAX_BOUNCES))
     kernel = harness.Kernel(
         ("patch", "linear", "eye_derivative"), {**args, "count": "float", "Ju": "vec3", "Jv": "vec3", "t": "float", "eye": "vec3"},
         {"jac": "mat3", "grad": "vec3"}, f"""
-  PathPatches path;
-  path.count = int(a.count);
-{fill}
+  int count = int(a.count);
+{patches}
+  EyeMotion motion = eye_motion(p0, a.eye);
+{folds}
   mat3 jac;
   vec3 grad;
-  eye_derivatives(path, a.Ju, a.Jv, path.at[path.count - 1].R, a.t, a.eye, jac, grad);
+  eye_derivatives(motion, a.Ju, a.Jv, count == 1 ? a.R0 : count == 2 ? a.R1 : count == 3 ? a.R2 : a.R3, a.t, jac, grad);
   r.jac = jac;
   r.grad = grad;""", records=_records("RAY_SEGMENT"), maps=True, edit=edit)
     rng = np.random.default_rng(4)

@@ -9,7 +9,7 @@ import numpy as np
 from .errors import InputError
 
 
-# Reflections followed per ray at most (the shaders size their per-path arrays by it).
+# Reflections followed per ray at most (the composite follows as many portals).
 MAX_BOUNCES = 4
 
 

@@ -131,7 +131,8 @@ class GpuScene:
         return ready
 
     def close(self):
-        pass  # nothing queued of its own: the neighbours' data runs on the engine's background thread
+        if self.prefetched is not None:
+            self.prefetched.cancel()  # the neighbours' data, if not started yet
 
     def morph(self, gpu_cell: GpuCell, cell, eye, meshes) -> list[DrawItem]:
         """Dispatch the morph of every (mesh, matrix) for each layer and return what to draw."""

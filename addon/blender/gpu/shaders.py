@@ -18,9 +18,9 @@ from functools import lru_cache
 
 import gpu
 
+from ...core.gpu_layout import (BLEND_PARAMS, CORNER_PROJECTION, MESH_TRIANGLE, MESH_VERTEX, MORPH_PARAMS,
+                                MORPHED_VERTEX, RAY_SEGMENT, SEED_CELL)
 from ...core.settings import MAX_BOUNCES
-from ...core.gpu_layout import BLEND_PARAMS, CORNER_PROJECTION, MESH_TRIANGLE, MESH_VERTEX, MORPH_PARAMS, \
-    MORPHED_VERTEX, RAY_SEGMENT, SEED_CELL
 from . import sources
 from .textures import ROW_WIDTH
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from importlib import resources
 
-from ...core import gpu_data, grid, morph, projection, raymap, settings, subdivision
+from ...core import gpu_data, grid, morph, projection, raymap, subdivision
 
 # (module, name) of every number the GLSL shares with numpy.
 SHARED = (
@@ -17,8 +17,7 @@ SHARED = (
     (projection, "RESIDUAL_PIXELS"), (projection, "EDGE_TOLERANCE"), (raymap, "IN_FRONT"),
     (morph, "MIN_WEIGHT"), (morph, "FULL_WEIGHT"), (morph, "NEGLIGIBLE_WEIGHT"),
     (subdivision, "STRADDLE_PIXELS"), (gpu_data, "SEED_GRID"), (gpu_data, "SEED_STEP_PIXELS"),
-    (gpu_data, "SEED_SOLVED"), (gpu_data, "SEED_NONE"), (gpu_data, "UNSEEN"), (settings, "MAX_BOUNCES"),
-    (grid, "CELL_CORNERS"),
+    (gpu_data, "SEED_SOLVED"), (gpu_data, "SEED_NONE"), (gpu_data, "UNSEEN"), (grid, "CELL_CORNERS"),
 )
 
 

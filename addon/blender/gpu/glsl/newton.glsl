@@ -51,13 +51,12 @@ Corner newton(int first, int bounces, vec3 x, vec2 uv, vec3 eye)
   if (!k.ok) {
     return k;
   }
-  PathPatches path;
-  path.count = bounces;
-  for (int l = 0; l < bounces; l++) {
-    path.at[l] = patch_at(first + l, uv);
+  EyeMotion motion = eye_motion(bounces == 1 ? pt : patch_at(first, uv), eye);
+  for (int l = 1; l < bounces; l++) {
+    eye_motion_bounce(motion, l == bounces - 1 ? pt : patch_at(first + l, uv));
   }
-  k.A = path.at[0].S;
-  eye_derivatives(path, Ju, Jv, pt.R, t, eye, k.J, k.grad);
+  k.A = motion.first.S;
+  eye_derivatives(motion, Ju, Jv, pt.R, t, k.J, k.grad);
   float depth = pt.before + k.along;
   k.after = depth - length(k.A - eye);
   k.ok = finite(depth) && finite(k.A) && finite(k.J[0]) && finite(k.J[1]) && finite(k.J[2]);
