@@ -124,13 +124,10 @@ class UniformStruct:
         return buf
 
     def set(self, buf: np.ndarray, **values):
-        """Change some top-level scalar members of a packed buffer in place."""
+        """Change some members of a packed buffer in place (the rest stays)."""
+        members = {m.name: m for m in self.members}
         for name, v in values.items():
-            m = next(m for m in self.members if m.name == name)
-            if m.count or isinstance(m.type, UniformStruct) or m.type not in ("float", "int"):
-                raise TypeError(f"{self.name}.{name} is no scalar")
-            at = self.offsets[name] // 4
-            buf[at: at + 1].view(np.int32 if m.type == "int" else np.float32)[0] = v
+            self._write_member(buf, 0, members[name], v)
 
     def _write(self, buf: np.ndarray, base: int, values: dict):
         extra = set(values) - set(self.offsets)
@@ -138,21 +135,23 @@ class UniformStruct:
         if extra or missing:
             raise KeyError(f"{self.name}: missing {sorted(missing)}, unknown {sorted(extra)}")
         for m in self.members:
-            at = (base + self.offsets[m.name]) // 4
-            v = values[m.name]
-            if isinstance(m.type, UniformStruct):
-                items = [v] if m.count == 0 else [{k: x[i] for k, x in v.items()} for i in range(m.count)]
-                for i, item in enumerate(items):
-                    m.type._write(buf, base + self.offsets[m.name] + i * m.type.nbytes, item)
-            elif m.type == "int":
-                buf[at: at + 1].view(np.int32)[0] = int(v)
-            else:
-                width = _UNIFORM_TYPES[m.type][0] // 4
-                rows = np.asarray(v, np.float32).reshape(max(m.count, 1), -1)
-                if rows.shape[1] > width:
-                    raise ValueError(f"{self.name}.{m.name}: {rows.shape[1]} components for a {m.type}")
-                block = buf[at: at + width * max(m.count, 1)].reshape(-1, width)
-                block[:, : rows.shape[1]] = rows
+            self._write_member(buf, base, m, values[m.name])
+
+    def _write_member(self, buf: np.ndarray, base: int, m: Member, v):
+        at = (base + self.offsets[m.name]) // 4
+        if isinstance(m.type, UniformStruct):
+            items = [v] if m.count == 0 else [{k: x[i] for k, x in v.items()} for i in range(m.count)]
+            for i, item in enumerate(items):
+                m.type._write(buf, base + self.offsets[m.name] + i * m.type.nbytes, item)
+        elif m.type == "int":
+            buf[at: at + 1].view(np.int32)[0] = int(v)
+        else:
+            width = _UNIFORM_TYPES[m.type][0] // 4
+            rows = np.asarray(v, np.float32).reshape(max(m.count, 1), -1)
+            if rows.shape[1] > width:
+                raise ValueError(f"{self.name}.{m.name}: {rows.shape[1]} components for a {m.type}")
+            block = buf[at: at + width * max(m.count, 1)].reshape(-1, width)
+            block[:, : rows.shape[1]] = rows
 
     def unpack(self, buf: np.ndarray, base: int = 0) -> dict:
         """The members' values from a packed buffer (arrays of structs: a dict of stacked fields)."""

@@ -37,15 +37,16 @@ def _bind_morphed(triangles, morphed, sh):
 class GpuLayerData:
     maps: object  # 2D array texture: per corner, the ray maps of the layer's path (RaySegment texels)
     seeds: object  # 3D texture: per corner, the coarse and fine seed grids (SeedCell records)
-    has_layer: np.ndarray  # (8,) 1 where the corner has the layer
-    cameras: dict  # gpu_layout.MAP_CAMERA values of the corners' maps of the layer's first reflector
+    params: np.ndarray  # MORPH_PARAMS packed with what stays in the cell (the frame sets the rest)
 
 
 class GpuCell:
-    """The textures of one cell's 8 corners, per layer."""
+    """The textures of one cell's 8 corners, per layer, and its uniforms but the frame's."""
 
     def __init__(self, cache, locations: GpuLocations, cell):
         self.key = cell.cell
+        box_lo, box_hi = cache.box
+        fine_lo, fine_hi = locations.fine
         corners = cell.corners.tolist()
         per_location = {i: locations.at(i) for i in dict.fromkeys(corners)}
         self.layers = sorted({l for d in per_location.values() for l in d}, key=lambda l: (len(l), l))
@@ -64,10 +65,13 @@ class GpuCell:
             # texels side by side along x.
             s = np.stack(seeds, axis=1)  # (2, 8, G, G, G, texels, 4) as [grid, corner, z, y, x, k]
             s = s.reshape(2 * CELL_CORNERS * SEED_GRID, SEED_GRID, SEED_GRID * SEED_CELL.texels, 4)
-            self.data[layer] = GpuLayerData(
-                array_texture(np.concatenate(maps)), volume_texture(s),
-                np.array([float(layer in per_location[i]) for i in corners]),
-                camera_values([cache.location(i).rays.cameras[layer[0]] for i in corners]))
+            params = MORPH_PARAMS.pack(
+                cell=cell_values(np.zeros((CELL_CORNERS, 3)), cell.weights, np.zeros(3)),
+                camera=camera_values([cache.location(i).rays.cameras[layer[0]] for i in corners]),
+                has_layer=np.array([float(layer in per_location[i]) for i in corners]), box_lo=box_lo, box_hi=box_hi,
+                fine_lo=fine_lo, fine_hi=fine_hi, vertex_count=0, bounces=len(layer), last_reflector=layer[-1],
+                trivial_distance=projection.trivial_distance(box_lo, box_hi), agree_angle=0.0)
+            self.data[layer] = GpuLayerData(array_texture(np.concatenate(maps)), volume_texture(s), params)
 
 
 @dataclass
@@ -137,18 +141,14 @@ class GpuScene:
     def morph(self, gpu_cell: GpuCell, cell, eye, meshes) -> list[DrawItem]:
         """Dispatch the morph of every (mesh, matrix) for each layer and return what to draw."""
         cache = self.cache
-        box_lo, box_hi = cache.box
-        fine_lo, fine_hi = self.locations.fine
         values = cell_values(cache.grid.locations()[cell.corners], cell.weights, eye)
         sh = shaders.morph_compute()
         drawn = shaders.reflected_morphed()
         items = []
         for layer in gpu_cell.layers:
             data = gpu_cell.data[layer]
-            params = MORPH_PARAMS.pack(
-                cell=values, camera=data.cameras, has_layer=data.has_layer, box_lo=box_lo, box_hi=box_hi,
-                fine_lo=fine_lo, fine_hi=fine_hi, vertex_count=0, bounces=len(layer), last_reflector=layer[-1],
-                trivial_distance=projection.trivial_distance(box_lo, box_hi), agree_angle=agree_angle(cache, cell, layer))
+            params = data.params
+            MORPH_PARAMS.set(params, cell=values, agree_angle=agree_angle(cache, cell, layer))
             for gmesh, matrix in meshes:
                 MORPH_PARAMS.set(params, vertex_count=gmesh.count)
                 self._params.update(gpu.types.Buffer("FLOAT", MORPH_PARAMS.floats, params))
