@@ -11,7 +11,7 @@ import numpy as np
 
 from ..core import BuildSettings, Grid, InputError, Mesh, ReflMorphError, StaleCacheError, load_cache, scene_box
 from ..core.mesh import with_area
-from ..core.reflected import ReflectedMesh
+from ..core.subdivision import ReflectedMesh
 
 # Objects with a surface: meshes, and what Blender converts to one (evaluated, ``to_mesh``).
 GEOMETRY_TYPES = {"MESH", "CURVE", "SURFACE", "META", "FONT"}

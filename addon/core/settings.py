@@ -10,12 +10,15 @@ import numpy as np
 from .errors import InputError
 
 
+# Reflections followed per ray at most (the composite follows as many portals).
+MAX_BOUNCES = 4
+
 # What each setting allows, (least, most, unit): checked here, shown in messages and used as
 # the panel's limits, so the command line and the panel refuse the same values.
 LIMITS = {
     "ray_map": (8, 4096, "pixels per side"),
     "octree_depth": (1, 8, "levels"),
-    "bounces": (1, 4, "reflections"),
+    "bounces": (1, MAX_BOUNCES, "reflections"),
     "seed_stride": (1, 16, "texels"),
     "max_leaf_rays": (1, 4096, "rays"),
     "max_extra_depth": (0, 4, "levels"),
