@@ -39,3 +39,75 @@ def quad(centre, u_axis, v_axis, name: str = "quad", subdivisions: int = 1) -> M
     a = (i * n + j).ravel()
     t = np.concatenate([np.stack([a, a + n, a + 1], 1), np.stack([a + 1, a + n, a + n + 1], 1)])
     return Mesh(v, t, None, name)
+
+
+def _grid_triangles(rows: int, cols: int, wrap_cols: bool = False, wrap_rows: bool = False) -> np.ndarray:
+    """Two triangles per cell of a rows x cols vertex grid (index = row * cols + col)."""
+    r = np.arange(rows if wrap_rows else rows - 1)
+    c = np.arange(cols if wrap_cols else cols - 1)
+    R, C = np.meshgrid(r, c, indexing="ij")
+    a = R * cols + C
+    b = R * cols + (C + 1) % cols
+    d = ((R + 1) % rows) * cols + C
+    e = ((R + 1) % rows) * cols + (C + 1) % cols
+    return np.concatenate([np.stack([a, b, e], -1).reshape(-1, 3), np.stack([a, e, d], -1).reshape(-1, 3)])
+
+
+def lathe(profile, segments: int = 128, centre=(0.0, 0.0, 0.0), name: str = "lathe") -> Mesh:
+    """A surface of revolution about the z axis: ``profile`` (n, 2) of (radius, height) points,
+    in order along the curve (radii > 0), revolved through ``segments`` steps. Smooth normals are
+    the profile's own (perpendicular to its tangent), so a densely sampled profile gives the
+    exact surface normals."""
+    rz = np.asarray(profile, np.float64)
+    tangent = np.gradient(rz, axis=0)
+    tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
+    n_r, n_z = tangent[:, 1], -tangent[:, 0]  # the tangent turned by -90 degrees in the (r, z) plane
+    phi = np.linspace(0, 2 * np.pi, segments, endpoint=False)
+    cos, sin = np.cos(phi)[None, :], np.sin(phi)[None, :]
+    v = np.stack([rz[:, :1] * cos, rz[:, :1] * sin, np.broadcast_to(rz[:, 1:], cos.shape * np.array([len(rz), 1]))], -1)
+    n = np.stack([n_r[:, None] * cos, n_r[:, None] * sin, np.broadcast_to(n_z[:, None], v.shape[:2])], -1)
+    tris = _grid_triangles(len(rz), segments, wrap_cols=True)
+    return Mesh(v.reshape(-1, 3) + np.asarray(centre, float), tris, n.reshape(-1, 3), name)
+
+
+def wavy_sheet(half: float = 2.0, amplitude: float = 0.3, frequency: float = 1.5, cells: int = 160,
+               centre=(0.0, 0.0, 0.0), name: str = "sheet") -> Mesh:
+    """The sheet z = a sin(f x) sin(f y) over |x|, |y| <= ``half``: bumps, hollows and saddles."""
+    g = np.linspace(-half, half, cells + 1)
+    X, Y = np.meshgrid(g, g, indexing="ij")
+    Z = amplitude * np.sin(frequency * X) * np.sin(frequency * Y)
+    dx = amplitude * frequency * np.cos(frequency * X) * np.sin(frequency * Y)
+    dy = amplitude * frequency * np.sin(frequency * X) * np.cos(frequency * Y)
+    n = np.stack([-dx, -dy, np.ones_like(dx)], -1)
+    v = np.stack([X, Y, Z], -1).reshape(-1, 3) + np.asarray(centre, float)
+    return Mesh(v, _grid_triangles(cells + 1, cells + 1), n.reshape(-1, 3), name)
+
+
+def torus_knot(p: int = 2, q: int = 3, radius: float = 1.0, tube: float = 0.25, samples: int = 512, sides: int = 32,
+               centre=(0.0, 0.0, 0.0), name: str = "knot") -> Mesh:
+    """A closed tube of radius ``tube`` around the (p, q) torus knot on a torus of major radius
+    ``radius`` (minor radius radius / 2). The tube's frame is transported along the curve
+    without twist (and the residual twist spread evenly), so the tube closes smoothly; normals
+    are exact: from the curve to the surface point."""
+    t = np.linspace(0, 2 * np.pi, samples, endpoint=False)
+    r = radius * (1 + 0.5 * np.cos(q * t))
+    curve = np.stack([r * np.cos(p * t), r * np.sin(p * t), 0.5 * radius * np.sin(q * t)], -1)
+    tangent = np.roll(curve, -1, axis=0) - np.roll(curve, 1, axis=0)
+    tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
+    frame = np.empty_like(curve)
+    helper = np.cross(tangent[0], [0.0, 0.0, 1.0])
+    frame[0] = helper / np.linalg.norm(helper)
+    for k in range(1, samples):  # parallel transport: remove the part along the new tangent
+        f = frame[k - 1] - (frame[k - 1] @ tangent[k]) * tangent[k]
+        frame[k] = f / np.linalg.norm(f)
+    end = frame[-1] - (frame[-1] @ tangent[0]) * tangent[0]
+    twist = np.arctan2(np.cross(end, frame[0]) @ tangent[0], end @ frame[0])
+    angle = twist * np.arange(samples) / samples
+    binormal = np.cross(tangent, frame)
+    frame, binormal = (np.cos(angle)[:, None] * frame + np.sin(angle)[:, None] * binormal,
+                       np.cos(angle)[:, None] * binormal - np.sin(angle)[:, None] * frame)
+    a = np.linspace(0, 2 * np.pi, sides, endpoint=False)
+    n = np.cos(a)[None, :, None] * frame[:, None, :] + np.sin(a)[None, :, None] * binormal[:, None, :]
+    v = curve[:, None, :] + tube * n
+    tris = _grid_triangles(samples, sides, wrap_cols=True, wrap_rows=True)
+    return Mesh(v.reshape(-1, 3) + np.asarray(centre, float), tris, n.reshape(-1, 3), name)
