@@ -131,3 +131,20 @@ def test_cell_planned_ahead_draws_as_one_planned_on_entry(tmp_path):
     fresh = render_camera(bpy.context, cache, size=(256, 256), view=ReflectionView(bpy.context, cache, path="CPU"))
     assert red(planned.colour).sum() > 50  # the ball's reflection
     assert (np.abs(planned.colour - fresh.colour).max(axis=2) > 1e-3).mean() < 1e-3
+
+
+def test_every_shader_reports_exactly_the_inputs_its_batches_fill():
+    """Blender versions report different attributes for a declared input that a shader does not
+    read (5.3 lists it, 4.5 drops it, 4.2 lists others twice), and a batch must fill every one
+    reported: so each shader declares only what it reads, and this is what the batches give it."""
+    bpy_ready()
+    from addon.blender.gpu import envmap, gpu_morph, shaders
+    from addon.blender.gpu.context import ensure_gpu
+
+    ensure_gpu()
+    surface = ["nor", "pos", "uv"]
+    filled = {shaders.diffuse: surface, shaders.reflector_id: ["pos"], shaders.mirror: ["pos"],
+              shaders.reflected_virtual: ["drop", "nor", "pos", "uv", "world"], shaders.reflected_blend: surface,
+              envmap.mirror_shader: ["nor", "pos"], gpu_morph.draw_shader: ["slot"]}
+    for make, names in filled.items():
+        assert sorted(name for name, _ in make().attrs_info_get()) == names, make.__name__

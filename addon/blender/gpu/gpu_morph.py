@@ -301,7 +301,7 @@ def draw_shader():
     """Triangles of morphed vertices: vertex k of triangle t reads its vertex through the
     triangle texture, so a triangle is kept or dropped whole (unseen or torn vertices)."""
     info = shaders.reflected_info("gpu")
-    info.vertex_in(3, "FLOAT", "slot")  # unused value: a non-indexed draw needs one attribute
+    info.vertex_in(0, "FLOAT", "slot")  # its only input, unused: a non-indexed draw needs one attribute
     info.sampler(shaders.FIRST_EXTRA_SAMPLER, "FLOAT_2D", "triangles")
     for slot, name in enumerate(OUTPUTS):
         info.sampler(shaders.FIRST_EXTRA_SAMPLER + 1 + slot, "FLOAT_2D", name)

@@ -51,6 +51,15 @@ def _common_colour(info):
     info.fragment_out(0, "VEC4", "out_colour")
 
 
+def _surface_inputs(info):
+    """A surface's vertex attributes, for the shaders that read all three. A shader declares only
+    the inputs it reads: Blender versions differ in what they report for an unused one (5.3 lists
+    it, 4.5 drops it, 4.2 lists others twice), and a batch must fill every attribute reported."""
+    info.vertex_in(0, "VEC3", "pos")
+    info.vertex_in(1, "VEC3", "nor")
+    info.vertex_in(2, "VEC2", "uv")
+
+
 def _interface(name, extra=()):
     iface = gpu.types.GPUStageInterfaceInfo(name)
     iface.smooth("VEC3", "v_normal")
@@ -65,9 +74,7 @@ def _interface(name, extra=()):
 def diffuse() -> gpu.types.GPUShader:
     """Ordinary objects, simply shaded (the offscreen render's own scene pass)."""
     info = gpu.types.GPUShaderCreateInfo()
-    info.vertex_in(0, "VEC3", "pos")
-    info.vertex_in(1, "VEC3", "nor")
-    info.vertex_in(2, "VEC2", "uv")
+    _surface_inputs(info)
     info.push_constant("MAT4", "view_proj")
     _common_colour(info)
     info.vertex_out(_interface("reflmorph_diffuse_iface"))
@@ -125,11 +132,8 @@ FIRST_EXTRA_SAMPLER = 3
 def reflected_info(kind: str):
     """layer_info: x = the layer's first reflector, y = its last one (the portal the previous
     bounce must show in ``portals``), z = this surface's reflector id if it is a portal (else
-    -1), w = 1 past the first bounce (-1 on it)."""
+    -1), w = 1 past the first bounce (-1 on it). Vertex inputs are each shader's own."""
     info = gpu.types.GPUShaderCreateInfo()
-    info.vertex_in(0, "VEC3", "pos")
-    info.vertex_in(1, "VEC3", "nor")
-    info.vertex_in(2, "VEC2", "uv")
     info.push_constant("MAT4", "view_proj")
     info.push_constant("VEC4", "layer_info")
     _common_colour(info)
@@ -146,6 +150,7 @@ def reflected_virtual() -> gpu.types.GPUShader:
     """Reflected triangles whose vertices are virtual points already (``world``: the original
     surface point; ``drop``: 1 where the vertex is not seen in this layer)."""
     info = reflected_info("virtual")
+    _surface_inputs(info)
     info.vertex_in(3, "VEC3", "world")
     info.vertex_in(4, "FLOAT", "drop")
     info.vertex_source("""
@@ -230,6 +235,7 @@ def reflected_blend() -> gpu.types.GPUShader:
     """Static reflected triangles: ``pos`` is the world position; the virtual point is blended
     from the 8 corner projections in ``corners`` exactly as morph.combine does on the CPU."""
     info = reflected_info("blend")
+    _surface_inputs(info)
     info.sampler(FIRST_EXTRA_SAMPLER, "FLOAT_2D", "corners")
     # Per frame: corner_eye xyz = each corner's location, w = its weight; eye w = the least
     # weight share that shows a vertex, agree x = the angle under which corners show the same
