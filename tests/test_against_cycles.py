@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from blender_support import bpy_ready
+from validation.shipped import scene_file
 
-ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]
 SIZE = (320, 180)
 # (scene, frames, least share of mirror pixels within 1 px of Cycles)
 CASES = [
@@ -32,7 +32,7 @@ def results(tmp_path_factory):
     out = {}
     for name, frames, _ in CASES:
         folder = tmp_path_factory.mktemp(name)
-        shutil.copy(ROOT / "sample_scenes" / f"{name}.blend", folder)
+        shutil.copy(scene_file(name), folder)
         bpy.ops.wm.open_mainfile(filepath=str(folder / f"{name}.blend"))
         assert bpy.ops.reflmorph.build_cache() == {"FINISHED"}
         context = bpy.context

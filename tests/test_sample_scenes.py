@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from blender_support import bpy_ready
+from validation.shipped import SAVED_WITH, scene_file
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENES_DIR = ROOT / "sample_scenes"
@@ -52,10 +53,10 @@ def _camera_path(bpy, scene):
 
 @pytest.mark.parametrize("name", NAMES)
 def test_scene_rules(name):
-    path = SCENES_DIR / f"{name}.blend"
-    assert path.exists(), f"run sample_scenes/make_scenes.py ({path} is missing)"
-    assert path.stat().st_size < 3e6
-    bpy = _open(path)
+    shipped = SCENES_DIR / f"{name}.blend"
+    assert shipped.exists(), f"run sample_scenes/make_scenes.py ({shipped} is missing)"
+    assert shipped.stat().st_size < 3e6
+    bpy = _open(scene_file(name))  # the shipped file, or where this Blender is older, the same scene made by it
     from addon.blender import scene as scn
 
     scene = bpy.context.scene
@@ -151,7 +152,7 @@ def test_scene_rules(name):
 def test_scene_builds_its_cache(name, tmp_path):
     from addon.core import load_cache
 
-    shutil.copy(SCENES_DIR / f"{name}.blend", tmp_path / f"{name}.blend")
+    shutil.copy(scene_file(name), tmp_path / f"{name}.blend")
     bpy = _open(tmp_path / f"{name}.blend")
     assert bpy.ops.reflmorph.build_cache() == {"FINISHED"}
     cache = load_cache(tmp_path / f"{name}.reflmorph")
@@ -186,4 +187,13 @@ def test_make_scenes_is_reproducible(tmp_path):
                    capture_output=True, timeout=120)
     assert sorted(p.name for p in out.glob("*.blend")) == sorted(f"{n}.blend" for n in NAMES)
     for name in NAMES:
-        assert _fingerprint(out / f"{name}.blend") == _fingerprint(SCENES_DIR / f"{name}.blend"), name
+        assert _fingerprint(out / f"{name}.blend") == _fingerprint(scene_file(name)), name
+
+
+def test_shipped_files_say_their_version():
+    bpy = bpy_ready()
+    if tuple(bpy.app.version[:2]) < SAVED_WITH:
+        pytest.skip(f"Blender {bpy.app.version_string} cannot open files saved by {SAVED_WITH}")
+    for name in NAMES:
+        bpy.ops.wm.open_mainfile(filepath=str(SCENES_DIR / f"{name}.blend"))
+        assert tuple(bpy.data.version[:2]) == SAVED_WITH, name

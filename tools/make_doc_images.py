@@ -59,9 +59,10 @@ def main() -> int:
     from addon.core.png import write_png
     from validation.layout import draw_panel
     from validation.session import open_copy
+    from validation.shipped import scene_file
 
     out = ROOT / "out"
-    context = open_copy(ROOT / "sample_scenes" / "sphere_mirror.blend", out)
+    context = open_copy(scene_file("sphere_mirror"), out)
     assert bpy.ops.reflmorph.build_cache() == {"FINISHED"}
     context.view_layer.objects.active = context.scene.objects["Chrome Sphere"]
     live.start(context)

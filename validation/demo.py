@@ -5,11 +5,16 @@ between sampling locations renders the mirror three ways (an environment map, Cy
 tracing, reflection morphing), measures each one's reflection error against Cycles pixel by
 pixel, and writes out/figure1.png (the three images over their error heat maps), a flythrough
 of the camera path (out/flythrough/*.png, and out/flythrough.mp4 where ffmpeg is built in)
-and prints a table of frame times and errors.
+and prints a table of frame times and errors; out/demo.json holds the errors' figures.
+
+``--quick`` (the test matrix's check of every Blender version): half the size, 16 Cycles
+samples, no flythrough; the same comparison with Cycles.
 """
 
 from __future__ import annotations
 
+import argparse
+import json
 import sys
 import time
 from pathlib import Path
@@ -17,8 +22,11 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-SCENE = ROOT / "sample_scenes" / "sphere_mirror.blend"
+SCENE = "sphere_mirror"
 SIZE = (640, 360)
+QUICK_SIZE = (320, 180)
+CYCLES_SAMPLES = 64
+QUICK_CYCLES_SAMPLES = 16  # the pretty image only: the errors come from render_positions
 FRAME = 24  # mid-path: between sampling locations
 FLY_STEP = 3
 
@@ -36,8 +44,11 @@ def _positions_image(truth) -> np.ndarray:
     return (np.clip(img[::-1], 0, 1) * 255).astype(np.uint8)
 
 
-def main(out: Path = ROOT / "out") -> int:
+def main(out: Path = ROOT / "out", quick: bool = False) -> int:
+    import bpy
+
     start = time.perf_counter()
+    size, samples = (QUICK_SIZE, QUICK_CYCLES_SAMPLES) if quick else (SIZE, CYCLES_SAMPLES)
     from addon.blender import scene as scn
     from addon.blender.gpu import shaders
     from addon.blender.render import render_camera
@@ -47,11 +58,14 @@ def main(out: Path = ROOT / "out") -> int:
     from addon.core.png import write_png
     from addon.core.compare import heat_map
     from addon.blender.groundtruth import render_cycles, render_positions
-    from validation.figure import compose, to_srgb8, write_video
+    from validation.figure import compose, to_srgb8
     from validation.session import open_copy
+    from validation.shipped import scene_file
 
-    print(f"Reflection Morphing demo: {SCENE.relative_to(ROOT)} -> {out.relative_to(ROOT) if out.is_relative_to(ROOT) else out}")
-    context = open_copy(SCENE, out)
+    blend = scene_file(SCENE)
+    print(f"Reflection Morphing demo: {blend.relative_to(ROOT) if blend.is_relative_to(ROOT) else blend} -> "
+          f"{out.relative_to(ROOT) if out.is_relative_to(ROOT) else out}")
+    context = open_copy(blend, out)
     scene = context.scene
     inputs = scn.build_inputs(context)
     print(f"1/5 building the cache: {inputs.grid.count} sampling locations, ray maps {inputs.settings.ray_map}^2")
@@ -67,14 +81,14 @@ def main(out: Path = ROOT / "out") -> int:
     scene.frame_set(FRAME)
     bounces = scene.reflmorph.bounces
     print(f"3/5 frame {FRAME}: environment map, Cycles, reflection morphing")
-    render_camera(context, cache, size=SIZE, view=view)  # the cell's textures, once
-    morph, t_morph = _timed(lambda: render_camera(context, cache, size=SIZE, view=view))
-    env, t_env = _timed(lambda: render_camera(context, cache, size=SIZE, view=view, reflections="envmap"))
-    cycles, t_cycles = _timed(lambda: render_cycles(scene, size=SIZE, samples=64))
-    truth = render_positions(scene, size=SIZE, reflections=bounces)
+    render_camera(context, cache, size=size, view=view)  # the cell's textures, once
+    morph, t_morph = _timed(lambda: render_camera(context, cache, size=size, view=view))
+    env, t_env = _timed(lambda: render_camera(context, cache, size=size, view=view, reflections="envmap"))
+    cycles, t_cycles = _timed(lambda: render_cycles(scene, size=size, samples=samples))
+    truth = render_positions(scene, size=size, reflections=bounces)
     errors = {}
     for name, kind in (("environment map", "envmap"), ("reflection morphing", "morph")):
-        f = render_camera(context, cache, size=SIZE, view=view, mode=shaders.POSITION, reflections=kind)
+        f = render_camera(context, cache, size=size, view=view, mode=shaders.POSITION, reflections=kind)
         errors[name] = truth.error_of(f.colour)
 
     print("4/5 figure")
@@ -82,19 +96,51 @@ def main(out: Path = ROOT / "out") -> int:
     figure = compose(
         [[to_srgb8(env.colour), to_srgb8(cycles), to_srgb8(morph.colour)],
          [heat_map(e_env), _positions_image(truth), heat_map(e_morph)]],
-        [["Environment map (cube map at the mirror centre)", "Cycles, ray traced (64 samples)", "Reflection morphing"],
+        [["Environment map (cube map at the mirror centre)", f"Cycles, ray traced ({samples} samples)", "Reflection morphing"],
          [f"env. map vs Cycles: {100 * e_env.share_within(1):.1f}% of mirror px within 1 px",
           "what each pixel sees (Cycles, position-coded)",
           f"morphing vs Cycles: {100 * e_morph.share_within(1):.1f}% within 1 px"]],
-        title=f"{SCENE.name}, frame {FRAME}: heat maps blue 0 px .. red >= 8 px off, magenta missed, "
+        title=f"{SCENE}.blend, frame {FRAME}: heat maps blue 0 px .. red >= 8 px off, magenta missed, "
               "yellow shown on the sky")
     write_png(out / "figure1.png", figure)
+    (out / "demo.json").write_text(json.dumps({
+        "blender": bpy.app.version_string, "scene": SCENE, "frame": FRAME, "size": list(size), "cycles_samples": samples,
+        "mirror_pixels": int(truth.judged.sum()),
+        "within_1px": {"environment map": float(e_env.share_within(1)),
+                       "reflection morphing": float(e_morph.share_within(1))},
+    }, indent=1))
 
+    if quick:
+        print("5/5 flythrough: skipped (--quick)")
+        times = []
+    else:
+        times = _flythrough(context, cache, view, size, out)
+
+    print(f"\nFrame {FRAME} at {size[0]}x{size[1]}, reflections against Cycles ({int(truth.judged.sum()):,} mirror pixels):")
+    print(f"  {'method':<24} {'per frame':>12} {'within 1 px':>12} {'within 2 px':>12} {'missed':>8} {'on sky':>8}")
+    print(f"  {'environment map':<24} {t_env * 1000:10.0f}ms {100 * e_env.share_within(1):11.1f}% "
+          f"{100 * e_env.share_within(2):11.1f}% {100 * e_env.misses():7.1f}% {100 * e_env.spurious_share():7.1f}%")
+    print(f"  {f'Cycles ({samples} spp)':<24} {t_cycles:11.1f}s {'(reference)':>12}")
+    print(f"  {'reflection morphing':<24} {t_morph * 1000:10.0f}ms {100 * e_morph.share_within(1):11.1f}% "
+          f"{100 * e_morph.share_within(2):11.1f}% {100 * e_morph.misses():7.1f}% {100 * e_morph.spurious_share():7.1f}%")
+    if times:
+        print(f"  flythrough frames: {1000 * np.median(times):.0f} ms median (offscreen, software GPU: llvmpipe here)")
+    print(f"\nwrote {out / 'figure1.png'}; done in {time.perf_counter() - start:.0f} s")
+    return 0
+
+
+def _flythrough(context, cache, view, size, out: Path) -> list[float]:
+    """The camera path as PNG frames (and a video where ffmpeg is built in); the frame times."""
+    from addon.blender.render import render_camera
+    from addon.core.png import write_png
+    from validation.figure import to_srgb8, write_video
+
+    scene = context.scene
     print(f"5/5 flythrough, frames {scene.frame_start}-{scene.frame_end} step {FLY_STEP}")
     frames, times = [], []
     for i, k in enumerate(range(scene.frame_start, scene.frame_end + 1, FLY_STEP)):
         scene.frame_set(k)
-        f, t = _timed(lambda: render_camera(context, cache, size=SIZE, view=view))
+        f, t = _timed(lambda: render_camera(context, cache, size=size, view=view))
         times.append(t)
         path = out / "flythrough" / f"frame_{i:03d}.png"
         write_png(path, to_srgb8(f.colour))
@@ -102,18 +148,12 @@ def main(out: Path = ROOT / "out") -> int:
         print(f"\r    {i + 1} frames", end="", flush=True)
     video = write_video(frames, out / "flythrough.mp4")
     print(f"\n    {out / 'flythrough'}/ ({len(frames)} PNG frames){' and flythrough.mp4' if video else ''}")
-
-    print(f"\nFrame {FRAME} at {SIZE[0]}x{SIZE[1]}, reflections against Cycles ({int(truth.judged.sum()):,} mirror pixels):")
-    print(f"  {'method':<24} {'per frame':>12} {'within 1 px':>12} {'within 2 px':>12} {'missed':>8} {'on sky':>8}")
-    print(f"  {'environment map':<24} {t_env * 1000:10.0f}ms {100 * e_env.share_within(1):11.1f}% "
-          f"{100 * e_env.share_within(2):11.1f}% {100 * e_env.misses():7.1f}% {100 * e_env.spurious_share():7.1f}%")
-    print(f"  {'Cycles (64 spp)':<24} {t_cycles:11.1f}s {'(reference)':>12}")
-    print(f"  {'reflection morphing':<24} {t_morph * 1000:10.0f}ms {100 * e_morph.share_within(1):11.1f}% "
-          f"{100 * e_morph.share_within(2):11.1f}% {100 * e_morph.misses():7.1f}% {100 * e_morph.spurious_share():7.1f}%")
-    print(f"  flythrough frames: {1000 * np.median(times):.0f} ms median (offscreen, software GPU: llvmpipe here)")
-    print(f"\nwrote {out / 'figure1.png'}; done in {time.perf_counter() - start:.0f} s")
-    return 0
+    return times
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="half size, fewer Cycles samples, no flythrough")
+    ap.add_argument("--out", type=Path, default=ROOT / "out", help="output folder (default: out/)")
+    args = ap.parse_args()
+    sys.exit(main(args.out.resolve(), args.quick))
