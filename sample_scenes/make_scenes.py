@@ -39,6 +39,9 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+from addon.blender import register_standalone  # noqa: E402
+from addon.blender.versions import node_tree  # noqa: E402
+
 FRAMES = (1, 48)
 RESOLUTION = (960, 540)
 WORLD_COLOUR = (0.40, 0.45, 0.55)
@@ -59,18 +62,11 @@ PALETTE = {
 }
 
 
-def ensure_addon():
-    if not hasattr(bpy.types.Object, "reflmorph"):
-        import addon
-
-        addon.register()
-
-
 # -- building blocks ------------------------------------------------------------------------------
 
 def reset():
     bpy.ops.wm.read_factory_settings(use_empty=True)
-    ensure_addon()
+    register_standalone()
     scene = bpy.context.scene
     scene.frame_start, scene.frame_end = FRAMES
     scene.frame_current = FRAMES[0]
@@ -88,7 +84,7 @@ def material(name, colour, metallic=0.0, roughness=0.5):
     m.diffuse_color = colour
     m.metallic = metallic
     m.roughness = roughness
-    bsdf = m.node_tree.nodes["Principled BSDF"]
+    bsdf = node_tree(m).nodes["Principled BSDF"]
     bsdf.inputs["Base Color"].default_value = colour
     bsdf.inputs["Metallic"].default_value = metallic
     bsdf.inputs["Roughness"].default_value = roughness
@@ -165,7 +161,7 @@ def checker_floor(tiles=FLOOR_TILES, z=0.0):
 def world():
     w = bpy.data.worlds.new("World")
     w.color = WORLD_COLOUR
-    bg = w.node_tree.nodes["Background"]
+    bg = node_tree(w).nodes["Background"]
     bg.inputs["Color"].default_value = (*WORLD_COLOUR, 1.0)
     bg.inputs["Strength"].default_value = 1.0
     bpy.context.scene.world = w

@@ -9,18 +9,19 @@ def bpy_ready():
     """Import bpy, register the add-on (once per process) and give an empty scene."""
     import bpy
 
-    import addon
+    from addon.blender import register_standalone
 
     bpy.ops.wm.read_factory_settings(use_empty=True)
-    if not hasattr(bpy.types.Object, "reflmorph"):
-        addon.register()
+    register_standalone()
     return bpy
 
 
 def material(bpy, name, colour):
+    from addon.blender.versions import node_tree
+
     m = bpy.data.materials.new(name)
     m.diffuse_color = colour
-    m.node_tree.nodes["Principled BSDF"].inputs["Base Color"].default_value = colour
+    node_tree(m).nodes["Principled BSDF"].inputs["Base Color"].default_value = colour
     return m
 
 

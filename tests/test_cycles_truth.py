@@ -2,12 +2,11 @@
 reflected rays (sphere mirror) and on exact multi-bounce paths (two facing planar mirrors), the mirror
 mask is the sphere's silhouette, the object ids name the right objects, and the scene is left as it was."""
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
 from blender_support import add_box, add_camera, add_sphere, bpy_ready, pixel_rays
+from validation.shipped import scene_file
 
 SIZE = (128, 128)
 BALLS = [("Red", (1.7, -0.6, -0.72), 0.30, (0.8, 0.05, 0.05, 1)),
@@ -21,6 +20,8 @@ FLOOR_COLOUR = (0.8, 0.4, 0.1, 1)
 
 def _scene():
     """Unit sphere mirror (128 x 80: 20,224 triangles), a floor, three small balls, camera 4.9 away."""
+    from addon.blender.versions import node_tree
+
     bpy = bpy_ready()
     mirror = add_sphere(bpy, "Mirror", (0, 0, 0), 1.0, (0.9, 0.9, 0.9, 1), 128, 80)
     mirror.reflmorph.reflector = True
@@ -33,7 +34,7 @@ def _scene():
     bpy.context.scene.collection.objects.link(light)
     world = bpy.data.worlds.new("World")
     world.color = WORLD
-    world.node_tree.nodes["Background"].inputs["Color"].default_value = (*WORLD, 1)
+    node_tree(world).nodes["Background"].inputs["Color"].default_value = (*WORLD, 1)
     bpy.context.scene.world = world
     cam = add_camera(bpy, EYE, (0, 0, 0))
     return bpy, cam
@@ -52,7 +53,7 @@ def _state(bpy):
     objects = {ob.name: (ob.pass_index, ob.hide_render, tuple(s.material.name for s in ob.material_slots),
                          tuple(s.link for s in ob.material_slots)) for ob in scene.objects}
     settings = (r.engine, r.resolution_x, r.resolution_y, r.resolution_percentage, r.filepath, r.film_transparent,
-                r.image_settings.media_type, r.image_settings.file_format, r.image_settings.color_depth,
+                getattr(r.image_settings, "media_type", None), r.image_settings.file_format, r.image_settings.color_depth,
                 cy.samples, cy.pixel_filter_type, cy.filter_width, cy.sample_clamp_indirect, cy.glossy_bounces,
                 cy.caustics_reflective, scene.view_settings.view_transform, scene.view_settings.look,
                 vl.material_override, vl.world_override, vl.use_pass_object_index, vl.use_pass_position,
@@ -195,7 +196,7 @@ def test_two_planar_mirrors_multi_bounce():
     from addon.blender.groundtruth import render_positions
 
     bpy = bpy_ready()
-    bpy.ops.wm.open_mainfile(filepath=str(Path(__file__).resolve().parents[1] / "sample_scenes" / "two_mirrors.blend"))
+    bpy.ops.wm.open_mainfile(filepath=str(scene_file("two_mirrors")))
     scene = bpy.context.scene
     size = (160, 90)
     frame = render_positions(scene, size=size)

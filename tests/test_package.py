@@ -32,7 +32,8 @@ SCRIPT = textwrap.dedent("""
     bpy.ops.wm.save_as_mainfile(filepath=blend)
     assert bpy.ops.reflmorph.build_cache() == {"FINISHED"}
     import glob, os
-    site = os.path.join(bpy.utils.user_resource("EXTENSIONS"), ".local", "lib", "python3.11", "site-packages")
+    python = "python%d.%d" % sys.version_info[:2]
+    site = os.path.join(bpy.utils.user_resource("EXTENSIONS"), ".local", "lib", python, "site-packages")
     assert glob.glob(os.path.join(site, "embreex", "__init__.py")), "the bundled wheel was not installed"
     bpy.ops.preferences.addon_disable(module=name)
     assert not hasattr(bpy.types, "REFLMORPH_OT_build_cache")

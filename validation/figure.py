@@ -86,22 +86,23 @@ def write_video(frames: list[Path], path: Path, fps: int = 12) -> bool:
 
     if not frames or not bpy.app.build_options.codec_ffmpeg:
         return False
+    from addon.blender.versions import with_media_type
     from addon.core.png import read_png_size
 
     w, h = read_png_size(frames[0])
     scene = bpy.data.scenes.new("reflmorph_video")
     try:
         editor = scene.sequence_editor_create()
-        strip = editor.strips.new_image(name="frames", filepath=str(frames[0]), channel=1, frame_start=1)
+        strips = editor.strips if hasattr(editor, "strips") else editor.sequences  # 4.2: sequences
+        strip = strips.new_image(name="frames", filepath=str(frames[0]), channel=1, frame_start=1)
         for f in frames[1:]:
             strip.elements.append(f.name)
         r = scene.render
         r.resolution_x, r.resolution_y, r.resolution_percentage = w, h, 100
         r.fps = fps
         scene.frame_start, scene.frame_end = 1, len(frames)
-        if hasattr(r.image_settings, "media_type"):  # Blender 5: choose video before the format
-            r.image_settings.media_type = "VIDEO"
-        r.image_settings.file_format = "FFMPEG"
+        for attr, value in with_media_type(r.image_settings, "VIDEO", [("file_format", "FFMPEG")]):
+            setattr(r.image_settings, attr, value)
         r.ffmpeg.format, r.ffmpeg.codec = "MPEG4", "H264"
         r.filepath = str(path)
         bpy.ops.render.render(animation=True, scene=scene.name)

@@ -10,12 +10,11 @@ def open_copy(blend: Path, folder: Path):
     """Copy ``blend`` into ``folder`` (its cache will go next to the copy) and open it."""
     import bpy
 
-    import addon
+    from addon.blender import register_standalone
 
     folder.mkdir(parents=True, exist_ok=True)
     target = folder / blend.name
     shutil.copy(blend, target)
     bpy.ops.wm.open_mainfile(filepath=str(target.resolve()))
-    if not hasattr(bpy.types.Object, "reflmorph"):
-        addon.register()
+    register_standalone()
     return bpy.context

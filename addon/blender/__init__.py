@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import atexit
+
 import bpy
 
 from . import live, operators, panel, props, status
@@ -32,3 +34,24 @@ def unregister():
     for cls in reversed(operators.CLASSES + panel.CLASSES):
         bpy.utils.unregister_class(cls)
     props.unregister()
+
+
+def is_registered() -> bool:
+    return hasattr(bpy.types.Object, "reflmorph")
+
+
+def register_standalone():
+    """Register the add-on in a process that imported the bpy module itself (the command line,
+    tests, scripts), unless Blender already did, and unregister it when the interpreter exits:
+    with a Python operator still registered then, the bpy module of Blender 4.2 crashes and of
+    4.5 hangs. Our exit hook runs before bpy's own (registered at its import), last in, first out."""
+    if is_registered():
+        return
+    register()
+    atexit.register(_unregister_at_exit)
+
+
+def _unregister_at_exit():
+    atexit.unregister(_unregister_at_exit)  # once, however often the add-on was registered
+    if is_registered():
+        unregister()

@@ -7,6 +7,7 @@ from pathlib import Path
 import bpy
 
 from ..core import Grid, InputError
+from . import register_standalone
 from . import scene as scn
 
 
@@ -16,10 +17,7 @@ def _ready(blend: str | None):
         if not path.exists():
             raise InputError(f"no such file: {blend}")
         bpy.ops.wm.open_mainfile(filepath=str(path.resolve()))
-    if not hasattr(bpy.types.Object, "reflmorph"):  # the bpy module: register the add-on ourselves
-        from .. import register
-
-        register()
+    register_standalone()  # the bpy module: register the add-on ourselves
     return bpy.context
 
 

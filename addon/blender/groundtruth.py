@@ -40,11 +40,14 @@ import numpy as np
 
 from ..core.compare import MirrorError, mirror_error
 from .scene import is_reflector
+from .versions import node_tree, with_media_type
 
 # Everything Cycles renders (a wider set than the add-on reflects, scene.GEOMETRY_TYPES).
 RENDERED_TYPES = {"MESH", "CURVE", "SURFACE", "META", "FONT", "CURVES", "POINTCLOUD", "VOLUME"}
 MIRROR_PASS_INDEX = 1
 FIRST_DIFFUSE_PASS_INDEX = 2
+# The object index pass in the multilayer EXR: 5.x writes passes by name, 4.x by short name.
+OBJECT_INDEX_CHANNELS = ("Object Index.X", "IndexOB.X")
 
 
 @dataclass
@@ -148,7 +151,8 @@ def _common(undo: _Undo, scene, camera, size, layer):
     cy = scene.cycles
     undo.set(cy, "device", "CPU")
     undo.set(cy, "use_adaptive_sampling", False)
-    undo.set(cy, "use_sample_subset", False)
+    if hasattr(cy, "use_sample_subset"):  # not in 4.2
+        undo.set(cy, "use_sample_subset", False)
     undo.set(cy, "time_limit", 0.0)
     undo.set(cy, "use_layer_samples", "USE")
     return w, h, camera
@@ -165,9 +169,9 @@ def _render(scene, path_stem: Path):
 
 def _exr_output(undo: _Undo, scene, multilayer: bool):
     s = scene.render.image_settings
-    undo.set_in_order(s, [("media_type", "MULTI_LAYER_IMAGE" if multilayer else "IMAGE"),
-                          ("file_format", "OPEN_EXR_MULTILAYER" if multilayer else "OPEN_EXR"),
-                          ("color_depth", "32"), ("exr_codec", "NONE"), ("color_mode", "RGBA")])
+    undo.set_in_order(s, with_media_type(s, "MULTI_LAYER_IMAGE" if multilayer else "IMAGE",
+                                         [("file_format", "OPEN_EXR_MULTILAYER" if multilayer else "OPEN_EXR"),
+                                          ("color_depth", "32"), ("exr_codec", "NONE"), ("color_mode", "RGBA")]))
 
 
 # -- the pretty render ----------------------------------------------------------------------------
@@ -217,7 +221,7 @@ def _override_material(name: str, code: str):
     """One material for every object: a perfect mirror where Object Index == 1 (the reflectors),
     elsewhere emission only with colour = position (``code='position'``) or (pass_index, 0, 0)."""
     m = bpy.data.materials.new(name)
-    nt = m.node_tree
+    nt = node_tree(m)
     for n in list(nt.nodes):
         nt.nodes.remove(n)
     out = nt.nodes.new("ShaderNodeOutputMaterial")
@@ -253,7 +257,7 @@ def _override_material(name: str, code: str):
 def _black_world(name):
     w = bpy.data.worlds.new(name)
     w.color = (0.0, 0.0, 0.0)
-    bg = w.node_tree.nodes.get("Background")
+    bg = node_tree(w).nodes.get("Background")
     if bg is not None:
         bg.inputs["Color"].default_value = (0.0, 0.0, 0.0, 1.0)
         bg.inputs["Strength"].default_value = 0.0
@@ -298,8 +302,9 @@ def render_positions(scene=None, camera=None, size=None, reflections: int = 8) -
                                 ("use_guiding", False), ("use_camera_cull", False), ("use_distance_cull", False)):
                 undo.set(cy, attr, value)
             vs = scene.view_settings
-            undo.set_in_order(vs, [("view_transform", "Standard"), ("look", "None"), ("exposure", 0.0),
-                                   ("gamma", 1.0), ("use_curve_mapping", False), ("use_white_balance", False)])
+            view = [("view_transform", "Standard"), ("look", "None"), ("exposure", 0.0), ("gamma", 1.0),
+                    ("use_curve_mapping", False), ("use_white_balance", False)]
+            undo.set_in_order(vs, [(a, v) for a, v in view if hasattr(vs, a)])  # no white balance in 4.2
             undo.set(layer, "use_pass_combined", True)
             undo.set(layer, "use_pass_position", True)
             undo.set(layer, "use_pass_object_index", True)
@@ -331,7 +336,10 @@ def render_positions(scene=None, camera=None, size=None, reflections: int = 8) -
     colour = np.stack([pos_ch[prefix + "Combined." + c] for c in "RGB"], axis=-1)[flip]
     alpha = id_ch[prefix + "Combined.A"][flip]
     surface = np.stack([pos_ch[prefix + "Position." + c] for c in "XYZ"], axis=-1)[flip]
-    index_pass = np.rint(id_ch[prefix + "Object Index.X"][flip]).astype(np.int64)
+    index_name = next((prefix + c for c in OBJECT_INDEX_CHANNELS if prefix + c in id_ch), None)
+    if index_name is None:
+        raise KeyError(f"no object index pass among {sorted(id_ch)}")
+    index_pass = np.rint(id_ch[index_name][flip]).astype(np.int64)
     code = np.rint(id_ch[prefix + "Combined.R"][flip]).astype(np.int64)
     object_index = np.where(code >= FIRST_DIFFUSE_PASS_INDEX, code - FIRST_DIFFUSE_PASS_INDEX, -1)
     object_index[object_index >= len(diffuse)] = -1
