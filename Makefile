@@ -1,5 +1,7 @@
 # Reflection Morphing: developer commands. `make demo` and `make test` set up first if needed.
-PYTHON ?= python3
+# The default version's interpreter: Python 3.13 (bpy 5.3.1 has no wheel for another), from pyenv
+# where the machine has it, else python3.13 on PATH.
+PYTHON ?= $(or $(shell ls -d "$$(pyenv root 2>/dev/null)"/versions/3.13.*/bin/python3.13 2>/dev/null | sort -V | tail -n 1),$(shell command -v python3.13))
 VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
@@ -9,7 +11,8 @@ STAMP := $(VENV)/.installed
 setup: $(STAMP)
 
 $(STAMP): requirements.txt
-	$(PYTHON) -m venv $(VENV)
+	@test -n "$(PYTHON)" || { echo "make: Python 3.13 not found (pyenv install 3.13, or make PYTHON=/path/to/python3.13)" >&2; exit 1; }
+	$(PYTHON) -m venv --clear $(VENV)
 	$(PY) -m pip install --quiet --disable-pip-version-check -r requirements.txt
 	touch $@
 
