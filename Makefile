@@ -6,7 +6,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: setup test test-slow bench demo build docs clean
+.PHONY: setup test test-slow test-matrix bench demo build docs clean
 
 setup: $(STAMP)
 
@@ -20,7 +20,11 @@ test: setup
 	$(PY) -m pytest -q
 
 test-slow: setup
-	$(PY) -m pytest -q -m slow
+	$(PY) -m pytest -q -m slow || test $$? -eq 5  # 5: no test is marked slow
+
+# The default suite and a short demo on every supported Blender, one venv each in .venvs/.
+test-matrix:
+	python3 tools/test_matrix.py
 
 bench: setup
 	$(PY) -m benchmarks
