@@ -36,8 +36,9 @@ MATRIX = (
 )
 # The demo's floor, as tests/test_against_cycles.py asks of the same scene.
 LEAST_WITHIN_1PX = 0.95
-# Generous limits (seconds): a hung interpreter exit must fail the run, not stall it.
-INSTALL_TIMEOUT, TESTS_TIMEOUT, DEMO_TIMEOUT = 1200, 2400, 900
+# Limits in seconds, about 4x the slowest measured here (install 35 s, suite 300 s, demo 60 s):
+# a hung interpreter exit must fail the run inside CI's time, not stall it.
+INSTALL_TIMEOUT, TESTS_TIMEOUT, DEMO_TIMEOUT = 600, 1200, 300
 
 
 @dataclass
