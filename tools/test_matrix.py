@@ -179,8 +179,11 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--only", nargs="+", metavar="BPY", help="only these bpy versions (e.g. 4.2.23)")
     args = ap.parse_args(argv)
-    chosen = [(py, pins) for py, pins in MATRIX
-              if not args.only or dict(r.split("==") for r in requirements(pins))["bpy"] in args.only]
+    known = {dict(r.split("==") for r in requirements(pins))["bpy"]: (py, pins) for py, pins in MATRIX}
+    unknown = set(args.only or ()) - set(known)
+    if unknown:
+        ap.error(f"not in the matrix: {', '.join(sorted(unknown))} (it has {', '.join(known)})")
+    chosen = [known[v] for v in args.only] if args.only else list(known.values())
     start = time.perf_counter()
     results = [run_version(py, pins) for py, pins in chosen]
     print("\nTest matrix (out/matrix/):")
