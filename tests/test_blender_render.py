@@ -260,3 +260,23 @@ def test_viewports_in_neighbouring_cells_keep_their_cells(two_cells, path):
     assert view.scene.cells_prepared == 2  # the right viewport drew its kept cell
     assert red(right.colour).sum() > 5 and (right.reflector_ids == 0).sum() > 1000
     assert (np.abs(right.colour - fresh.colour).max(axis=2) > 1e-3).mean() < 2e-3
+
+
+def test_every_shader_reports_exactly_the_inputs_its_batches_fill():
+    """Blender versions report different attributes for a declared input that a shader does not
+    read (5.3 lists it, 4.5 drops it, 4.2 lists others twice), and a batch must fill every one
+    reported: so each shader declares only what it reads, and this is what the batches give it
+    (cpu_path, gpu_path, diffuse, renderer, envmap). Every shader the add-on makes is listed."""
+    bpy_ready()
+    from addon.blender.gpu import envmap, shaders
+    from addon.blender.gpu.context import ensure_gpu
+
+    ensure_gpu()
+    surface = ["nor", "pos", "uv"]
+    filled = {shaders.diffuse: surface, shaders.reflector_id: ["pos"], shaders.mirror: ["pos"],
+              shaders.reflected_virtual: ["drop", "nor", "pos", "uv", "world"], shaders.reflected_blend: surface,
+              shaders.reflected_morphed: ["corner"], shaders.morph_compute: [], envmap.mirror_shader: ["nor", "pos"]}
+    made = {f for module in (shaders, envmap) for f in vars(module).values() if hasattr(f, "cache_info")}
+    assert made == set(filled), sorted(f.__name__ for f in made ^ set(filled))
+    for make, names in filled.items():
+        assert sorted(name for name, _ in make().attrs_info_get()) == names, make.__name__

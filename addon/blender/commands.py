@@ -15,6 +15,7 @@ from pathlib import Path
 import bpy
 
 from ..core import BuildSettings, Grid, InputError, load_cache
+from . import register_standalone
 from . import scene as scn
 from .notice import outside_text
 
@@ -27,10 +28,7 @@ MAX_RESOLUTION = 16384
 def _ready(blend: str | None):
     if blend:
         _open(Path(blend))
-    if not hasattr(bpy.types.Object, "reflmorph"):  # the bpy module: register the add-on ourselves
-        from .. import register
-
-        register()
+    register_standalone()  # the bpy module: register the add-on ourselves
     return bpy.context
 
 
