@@ -77,11 +77,13 @@ class Kernel:
         inputs, outputs = row_texture(packed), row_image(n * self.results.texels)
         sh = self.shader
         sh.bind()
-        sh.uniform_int("count", n)
         sh.uniform_sampler("inputs", inputs)
         if self.maps:
             sh.uniform_sampler("maps", maps)
         sh.image("outputs", outputs)
+        # After the samplers: Blender 5.3's uniform_sampler also writes the sampler's unit to
+        # uniform location 0 (its OpenGL interface puts every sampler there), which is ``count``.
+        sh.uniform_int("count", n)
         gpu.compute.dispatch(sh, -(-n // LOCAL_SIZE), 1, 1)
         return self.results.unpack(read_rows(outputs, n * self.results.texels))
 
