@@ -48,6 +48,7 @@ def main(out: Path = ROOT / "out") -> int:
     from addon.core.compare import heat_map
     from addon.blender.groundtruth import render_cycles, render_positions
     from validation.figure import compose, to_srgb8, write_video
+    from validation.measure import table_header, table_row
     from validation.session import open_copy
 
     print(f"Reflection Morphing demo: {SCENE.relative_to(ROOT)} -> {out.relative_to(ROOT) if out.is_relative_to(ROOT) else out}")
@@ -83,9 +84,9 @@ def main(out: Path = ROOT / "out") -> int:
         [[to_srgb8(env.colour), to_srgb8(cycles), to_srgb8(morph.colour)],
          [heat_map(e_env), _positions_image(truth), heat_map(e_morph)]],
         [["Environment map (cube map at the mirror centre)", "Cycles, ray traced (64 samples)", "Reflection morphing"],
-         [f"env. map vs Cycles: {100 * e_env.share_within(1):.1f}% of mirror px within 1 px",
+         [f"env. map vs Cycles: {100 * e_env.recall():.1f}% of mirror px within 1 px",
           "what each pixel sees (Cycles, position-coded)",
-          f"morphing vs Cycles: {100 * e_morph.share_within(1):.1f}% within 1 px"]],
+          f"morphing vs Cycles: {100 * e_morph.recall():.1f}% within 1 px"]],
         title=f"{SCENE.name}, frame {FRAME}: heat maps blue 0 px .. red >= 8 px off, magenta missed, "
               "yellow shown on the sky")
     write_png(out / "figure1.png", figure)
@@ -104,12 +105,10 @@ def main(out: Path = ROOT / "out") -> int:
     print(f"\n    {out / 'flythrough'}/ ({len(frames)} PNG frames){' and flythrough.mp4' if video else ''}")
 
     print(f"\nFrame {FRAME} at {SIZE[0]}x{SIZE[1]}, reflections against Cycles ({int(truth.judged.sum()):,} mirror pixels):")
-    print(f"  {'method':<24} {'per frame':>12} {'within 1 px':>12} {'within 2 px':>12} {'missed':>8} {'on sky':>8}")
-    print(f"  {'environment map':<24} {t_env * 1000:10.0f}ms {100 * e_env.share_within(1):11.1f}% "
-          f"{100 * e_env.share_within(2):11.1f}% {100 * e_env.misses():7.1f}% {100 * e_env.spurious_share():7.1f}%")
-    print(f"  {'Cycles (64 spp)':<24} {t_cycles:11.1f}s {'(reference)':>12}")
-    print(f"  {'reflection morphing':<24} {t_morph * 1000:10.0f}ms {100 * e_morph.share_within(1):11.1f}% "
-          f"{100 * e_morph.share_within(2):11.1f}% {100 * e_morph.misses():7.1f}% {100 * e_morph.spurious_share():7.1f}%")
+    print(table_header("per frame"))
+    print(table_row("environment map", f"{t_env * 1000:.0f}ms", e_env))
+    print(f"  {'Cycles (64 spp)':<24} {f'{t_cycles:.1f}s':>12} {'(reference)':>12}")
+    print(table_row("reflection morphing", f"{t_morph * 1000:.0f}ms", e_morph))
     print(f"  flythrough frames: {1000 * np.median(times):.0f} ms median (offscreen, software GPU: llvmpipe here)")
     print(f"\nwrote {out / 'figure1.png'}; done in {time.perf_counter() - start:.0f} s")
     return 0

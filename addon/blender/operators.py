@@ -207,7 +207,8 @@ class REFLMORPH_OT_error_map(bpy.types.Operator):
             return {"CANCELLED"}
         err = truth.error_of(ours.colour)
         show_image("Reflection Error", heat_map(err))
-        self.report({"INFO"}, f"{100 * err.share_within(1):.1f}% of mirror pixels within 1 px of Cycles, "
+        self.report({"INFO"}, f"recall {100 * err.recall():.1f}% (mirror pixels shown within 1 px of Cycles), "
+                              f"precision {100 * err.precision():.1f}% (of the reflections drawn, within 1 px of Cycles), "
                               f"{100 * err.misses():.1f}% missed, {100 * err.spurious_share():.1f}% of the sky shown "
                               "as objects: see the image 'Reflection Error' (blue 0 px .. red 8+ px, magenta missed, "
                               "yellow spurious)")

@@ -1,12 +1,19 @@
 """Comparing a rendered "which surface point does each pixel show" image with ray-traced truth.
 
-Per mirror pixel p that sees an object in the truth, our image shows some point Q(p). The error
-is how far, in pixels, the truth image shows that same point: the offset d of the truth pixel
-p + d (within a window) whose point is closest to Q(p), accepted when it is within one truth
-pixel's footprint of Q(p). A pixel where we show nothing, or a point the truth shows nowhere
-near, is a miss (error = inf). This is the image-space displacement a viewer sees, whatever
-the surface's distance or slant. Mirror pixels where the truth sees only the background are
-judged apart: showing an object there is *spurious* (a reflection put where there is none).
+Per mirror pixel p where our image shows some point Q(p), the *offset* is how far, in pixels,
+the truth image shows that same point: the offset d of the truth pixel p + d (within a window)
+whose point is closest to Q(p), accepted when it is within one truth pixel's footprint of Q(p);
+inf when the truth shows it nowhere near. This is the image-space displacement a viewer sees,
+whatever the surface's distance or slant. Two shares come from it, at a tolerance of t pixels:
+
+- **recall**: of the mirror pixels where the truth shows an object, the share where we show a
+  point with offset <= t (a pixel where we show nothing, or a wrong point, is a *miss*);
+- **precision**: of the mirror pixels where we show an object (where the truth shows one or only
+  the background), the share with offset <= t.
+
+Recall misses images we leave out; precision counts images we put where the truth has none (a
+wrong point, or a point painted on the background). Showing an object where the mirror shows
+only the background is also counted apart as *spurious*, whatever its offset.
 """
 
 from __future__ import annotations
@@ -16,22 +23,34 @@ from dataclasses import dataclass
 import numpy as np
 
 WINDOW = 8  # pixels searched around each mirror pixel
+TOLERANCE_PX = 1.0  # the default tolerance of recall and precision
 
 
 @dataclass
 class MirrorError:
     mask: np.ndarray  # (H, W) bool: mirror pixels where the truth sees an object
-    pixels: np.ndarray  # (H, W) float: error in pixels (inf: a miss; NaN off the mask)
+    pixels: np.ndarray  # (H, W) float: on ``mask``, the offset (inf: a miss); NaN off the mask
     sky: np.ndarray  # (H, W) bool: mirror pixels where the truth sees only the background
     spurious: np.ndarray  # (H, W) bool: sky pixels where we show an object
+    shown: np.ndarray  # (H, W) bool: mirror pixels (``mask`` or ``sky``) where we show an object
+    offset: np.ndarray  # (H, W) float: on ``shown``, the offset (inf: the truth shows it nowhere near); NaN off it
 
-    def share_within(self, tolerance_px: float) -> float:
+    def recall(self, tolerance_px: float = TOLERANCE_PX) -> float:
+        """Of the mirror pixels where the truth shows an object, the share we show within the tolerance."""
         return float((self.pixels[self.mask] <= tolerance_px).mean())
+
+    def precision(self, tolerance_px: float = TOLERANCE_PX) -> float:
+        """Of the mirror pixels where we show an object, the share the truth shows within the
+        tolerance (NaN when we show none)."""
+        found = self.offset[self.shown]
+        return float((found <= tolerance_px).mean()) if found.size else float("nan")
 
     def median(self) -> float:
         return float(np.median(self.pixels[self.mask]))
 
     def misses(self) -> float:
+        """Of the mirror pixels where the truth shows an object, the share where we show nothing
+        or a point the truth shows nowhere near."""
         return float(np.isinf(self.pixels[self.mask]).mean())
 
     def spurious_share(self) -> float:
@@ -49,16 +68,13 @@ def footprint(truth: np.ndarray) -> np.ndarray:
     return np.maximum(np.fmax(fx, fy), 1e-6)
 
 
-def mirror_error(truth_position: np.ndarray, mask: np.ndarray, ours_position: np.ndarray, ours_shown: np.ndarray,
-                 sky: np.ndarray | None = None, window: int = WINDOW) -> MirrorError:
-    """``truth_position`` (H, W, 3) NaN where nothing; ``mask`` the pixels to judge;
-    ``ours_position`` (H, W, 3) with ``ours_shown`` (H, W) where it holds a point; ``sky`` the
-    mirror pixels where the truth shows the background (none if not given)."""
-    h, w = mask.shape
+def _offsets(truth_position: np.ndarray, ours_position: np.ndarray, ys: np.ndarray, xs: np.ndarray,
+            window: int = WINDOW) -> np.ndarray:
+    """(N,) for pixels (ys, xs): how many pixels away the truth shows the point we show there
+    (inf: not within ``window`` pixels and one footprint)."""
     foot = footprint(truth_position)
     pad = np.pad(truth_position, ((window, window), (window, window), (0, 0)), constant_values=np.nan)
     fpad = np.pad(foot, window, constant_values=np.nan)
-    ys, xs = np.nonzero(mask & ours_shown)
     Q = ours_position[ys, xs]
     best = np.full(len(ys), np.inf)
     best_dist = np.full(len(ys), np.inf)
@@ -71,12 +87,22 @@ def mirror_error(truth_position: np.ndarray, mask: np.ndarray, ours_position: np
             best_dist = np.where(better, dist, best_dist)
             best = np.where(better, np.hypot(dx, dy), best)
             best_foot = np.where(better, fpad[ys + window + dy, xs + window + dx], best_foot)
-    matched = best_dist <= np.nan_to_num(best_foot, nan=0.0)
-    out = np.full((h, w), np.nan)
-    out[mask] = np.inf
-    out[ys, xs] = np.where(matched, best, np.inf)
+    return np.where(best_dist <= np.nan_to_num(best_foot, nan=0.0), best, np.inf)
+
+
+def mirror_error(truth_position: np.ndarray, mask: np.ndarray, ours_position: np.ndarray, ours_shown: np.ndarray,
+                 sky: np.ndarray | None = None, window: int = WINDOW) -> MirrorError:
+    """``truth_position`` (H, W, 3) NaN where nothing; ``mask`` the mirror pixels where the truth
+    shows an object; ``ours_position`` (H, W, 3) with ``ours_shown`` (H, W) where it holds a
+    point; ``sky`` the mirror pixels where the truth shows the background (none if not given)."""
     sky = np.zeros_like(mask) if sky is None else sky & ~mask
-    return MirrorError(mask, out, sky, sky & ours_shown)
+    shown = (mask | sky) & ours_shown
+    ys, xs = np.nonzero(shown)
+    offset = np.full(mask.shape, np.nan)
+    offset[ys, xs] = _offsets(truth_position, ours_position, ys, xs, window)
+    pixels = np.full(mask.shape, np.nan)
+    pixels[mask] = np.where(shown[mask], offset[mask], np.inf)
+    return MirrorError(mask, pixels, sky, sky & ours_shown, shown, offset)
 
 
 def heat_map(err: MirrorError, scale_px: float = 8.0) -> np.ndarray:
