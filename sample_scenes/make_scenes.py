@@ -12,7 +12,22 @@ It writes, into ``sample_scenes/`` (or ``DIR``):
 - ``two_mirrors.blend``: two facing planar mirrors 5 units apart, objects between them, 2 bounces.
 - ``moving_object.blend``: a chrome sphere and a ball orbiting near it (``reflmorph.dynamic``).
 
-Every scene starts from an empty factory scene and has: a checker floor made of geometry (12 x 12
+and four *general mirrors* (issue 11: what a user tags first), each among eight small coloured
+balls (radius BALL_SHARE of the mirror's size), two or more of them beside or behind the camera
+(seen only in the mirror), with 2 bounces, cells of about 1/15 of the eye's distance:
+
+- ``bowl.blend``: the inside of a hemispherical bowl with a rounded lip, seen from above at an
+  angle (inverted and doubled images).
+- ``wavy_sheet.blend``: the sheet z = a sin(f x) sin(f y) standing upright like a fun-house
+  mirror (bumps, hollows, saddles and folds).
+- ``vase.blend``: a vase with a convex body, a concave neck and a flared lip that hides part of
+  the neck and the inside (self-occlusion).
+- ``knot.blend``: a smooth (2, 3) torus-knot tube (high curvature everywhere).
+
+Their mirrors are ``addon.core.primitives`` meshes with exact smooth normals, given to Blender as
+custom normals so that Cycles shades the same surface the engine reflects.
+
+Every scene starts from an empty factory scene and has: a checker floor made of geometry (16 x 16
 one-unit square faces, two alternating materials, top at z = 0), Principled materials whose
 ``diffuse_color`` equals their Base Color, reflectors tagged ``reflmorph.reflector`` (Principled,
 metallic 1, roughness 0, base 0.9 grey), a 50 mm camera (960 x 540) keyframed over frames 1-48,
@@ -21,8 +36,9 @@ light, and a grey-blue world. The script checks its own scenes (the volume holds
 frame, it does not touch a reflector, the camera stays >= 2 units from every reflector) and is
 deterministic: the same input gives the same scenes, apart from Blender's file timestamps.
 
-Building all four takes ~1.5 s here (2-core VM); their caches (``bpy.ops.reflmorph.build_cache()``)
-1-5 s each (12-20 locations, 256^2 ray maps).
+Building all eight takes ~4 s here (2-core VM); their caches (``bpy.ops.reflmorph.build_cache()``,
+256^2 ray maps) 1-5 s each for the first four (12-20 locations), 4-10 s for the general mirrors
+(20 locations, 2 bounces, 1.6-4.1 MB per location).
 """
 
 from __future__ import annotations
@@ -33,11 +49,14 @@ import sys
 from pathlib import Path
 
 import bpy
+import numpy as np
 from mathutils import Vector
 
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
+
+from addon.core import primitives  # noqa: E402
 
 FRAMES = (1, 48)
 RESOLUTION = (960, 540)
@@ -47,6 +66,8 @@ FLOOR_COLOURS = ((0.8, 0.8, 0.8, 1.0), (0.1, 0.1, 0.1, 1.0))
 FLOOR_TILES = 16  # tiles per side, 1 unit each, centred on the origin
 VOLUME_MARGIN = 0.25  # between the camera path's box and the sampling volume's faces
 MIN_CAMERA_DISTANCE = 2.0  # from the camera to any reflector's bounding box
+BALL_SHARE = 0.05  # a general mirror's balls: radius / the largest side of the mirror's box
+NORMAL_TOLERANCE = 1e-3  # Blender's stored custom normals against the engine's (unit vectors)
 PALETTE = {
     "Red": (0.80, 0.05, 0.05, 1.0),
     "Green": (0.05, 0.60, 0.10, 1.0),
@@ -143,6 +164,36 @@ def cone(name, location, radius, depth, mat, vertices=48):
 def reflector(ob):
     ob.reflmorph.reflector = True
     return ob
+
+
+def mesh_object(mesh, name, mat, location=(0.0, 0.0, 0.0), rotation=(0.0, 0.0, 0.0)):
+    """An engine ``Mesh`` (addon.core.mesh) as a Blender object: its triangles, and its corner
+    normals as custom normals (Blender 4.1+ uses them without auto smooth), checked as stored."""
+    me = bpy.data.meshes.new(name)
+    me.from_pydata(mesh.vertices.tolist(), [], mesh.triangles.tolist())
+    me.shade_smooth()
+    normals = mesh.corner_normals.reshape(-1, 3)  # from_pydata keeps each triangle's corner order
+    me.normals_split_custom_set(normals.tolist())
+    stored = np.empty(normals.size, np.float32)
+    me.corner_normals.foreach_get("vector", stored)
+    off = float(np.abs(stored.reshape(-1, 3) - normals).max())
+    assert off <= NORMAL_TOLERANCE, f"{name}: Blender keeps its custom normals {off:.2g} off"
+    me.materials.append(mat)
+    ob = bpy.data.objects.new(name, me)
+    ob.location = location
+    ob.rotation_euler = tuple(math.radians(a) for a in rotation)
+    bpy.context.scene.collection.objects.link(ob)
+    return ob
+
+
+def balls(mirror, places):
+    """Small balls (radius BALL_SHARE of the mirror's largest side) at ``places``, a colour name
+    -> centre (x, y, z) map, in that order; a centre lower than the radius is raised onto the floor."""
+    bpy.context.view_layer.update()
+    lo, hi = world_box(mirror)
+    r = BALL_SHARE * max(h - l for l, h in zip(lo, hi))
+    return [uv_sphere(f"{colour} Ball", (x, y, max(z, r)), r, colour_material(colour))
+            for colour, (x, y, z) in places.items()]
 
 
 def checker_floor(tiles=FLOOR_TILES, z=0.0):
@@ -407,11 +458,120 @@ def moving_object():
     return scene
 
 
+# -- general mirrors (issue 11): eye ~7.5 from the mirror's centre, cells 0.5 ------------------------
+
+def bowl():
+    """A hemispherical bowl (inner radius 1.5, 0.08 thick, rounded lip) resting on the floor,
+    seen from 50 degrees above the horizon: balls inside it, above it and around the camera."""
+    scene = reset()
+    world()
+    lights()
+    checker_floor()
+    inner, thickness = 1.5, 0.08
+    theta = np.linspace(0.0, np.pi / 2, 64)
+    outer = inner + thickness
+    profile = primitives.shell_profile(np.stack([outer * np.sin(theta), outer * (1 - np.cos(theta))], 1), thickness)
+    mirror = reflector(mesh_object(primitives.lathe(profile, 128), "Chrome Bowl", mirror_material()))
+    balls(mirror, {
+        "Red": (0.45, -0.35, 0.5),  # inside, hovering below the focal point
+        "Green": (-0.6, 0.3, 0.9),  # inside, near the focal point
+        "Blue": (0.2, 0.5, 1.9),  # above the rim
+        "Yellow": (-0.4, -0.9, 2.4),  # above the near rim, between the camera and the bowl
+        "Orange": (2.3, 0.8, 0.0),  # on the floor beside the bowl
+        "Purple": (-2.2, -1.6, 0.0),
+        "Cyan": (1.6, -5.6, 6.0),  # beside the camera
+        "White": (-0.8, -6.3, 7.2),  # behind and above the camera
+    })
+    camera(arc((0, 0), 4.8, 6.35, -9.0, 9.0), (0, 0, 0.6))
+    sampling_volume((5, 2, 2), bounces=2)
+    return scene
+
+
+def wavy_sheet():
+    """The sheet z = 0.1 sin(pi x) sin(pi y), 2.6 x 2.6, standing upright facing -y: two full bumps
+    and hollows and half ones each way, saddles between; balls in front, beside and behind the camera."""
+    scene = reset()
+    world()
+    lights()
+    checker_floor()
+    sheet = primitives.wavy_sheet(half=1.3, amplitude=0.1, frequency=math.pi, cells=128)
+    # Turned +90 degrees about x: the sheet's +z (its normals' side) faces -y, its y goes up.
+    mirror = reflector(mesh_object(sheet, "Chrome Sheet", mirror_material(), location=(0.0, 0.0, 1.6),
+                                   rotation=(90.0, 0.0, 0.0)))
+    balls(mirror, {
+        "Red": (0.7, -0.9, 0.0),  # on the floor in front of the sheet
+        "Green": (-0.5, -0.6, 1.3),  # hovering in front of a hollow
+        "Blue": (0.3, -1.8, 2.4),
+        "Yellow": (-1.2, -2.5, 0.0),
+        "Orange": (1.8, -3.5, 1.0),
+        "Purple": (-2.6, -6.8, 1.2),  # beside the camera
+        "Cyan": (0.6, -9.5, 1.8),  # behind the camera
+        "White": (2.4, -8.2, 0.6),  # behind and beside
+    })
+    camera(dolly((-0.75, -7.5, 1.6), (0.75, -7.5, 1.6)), (0.0, 0.0, 1.6))
+    sampling_volume((5, 2, 2), bounces=2)
+    return scene
+
+
+def vase():
+    """A lathe-made vase 2.4 tall: a convex body, a concave neck and a flared lip (0.05 thick,
+    rounded) that hides part of the neck and the inside, seen from 25 degrees above the horizon."""
+    scene = reset()
+    world()
+    lights()
+    checker_floor()
+    control = np.array([(0, 0), (0.38, 0), (0.6, 0.02), (0.86, 0.36), (0.89, 0.96), (0.5, 1.44), (0.24, 1.74),
+                        (0.24, 2.04), (0.5, 2.28), (0.72, 2.4)])
+    profile = primitives.shell_profile(primitives.bspline(control, 160), 0.05)
+    mirror = reflector(mesh_object(primitives.lathe(profile, 128), "Chrome Vase", mirror_material()))
+    balls(mirror, {
+        "Red": (0.9, -1.1, 0.0),  # on the floor near the body
+        "Green": (-1.2, -0.5, 0.0),
+        "Blue": (0.5, -0.7, 1.9),  # beside the neck, under the lip
+        "Yellow": (0.0, 0.0, 2.75),  # above the mouth
+        "Orange": (-0.4, 1.3, 0.6),  # behind the vase
+        "Purple": (1.4, 0.4, 1.2),
+        "Cyan": (-2.4, -3.6, 0.0),  # beside the camera's view, nearer the vase
+        "White": (2.5, -4.5, 1.8),
+    })
+    camera(arc((0, 0), 6.8, 4.5, -6.0, 6.0), (0.0, 0.0, 1.3))
+    sampling_volume((5, 2, 2), bounces=2)
+    return scene
+
+
+def knot():
+    """A (2, 3) torus-knot tube (radius 1.2, tube 0.3) floating above the floor, from 30
+    degrees above the horizon: balls in its holes, around it and around the camera."""
+    scene = reset()
+    world()
+    lights()
+    checker_floor()
+    tube = primitives.torus_knot(2, 3, radius=1.2, tube=0.3, samples=384, sides=32)
+    mirror = reflector(mesh_object(tube, "Chrome Knot", mirror_material(), location=(0.0, 0.0, 1.1)))
+    balls(mirror, {
+        "Red": (0.0, 0.0, 1.1),  # in the middle hole
+        "Green": (0.9, 1.3, 0.0),  # on the floor under a lobe
+        "Blue": (-1.4, -0.6, 0.0),
+        "Yellow": (0.3, -0.9, 2.3),  # above the near lobe
+        "Orange": (2.6, -0.6, 0.9),
+        "Purple": (-1.0, 2.4, 1.6),  # behind the knot
+        "Cyan": (2.2, -6.0, 4.2),  # beside the camera
+        "White": (-0.7, -8.2, 5.0),  # behind the camera
+    })
+    camera(arc((0, 0), 6.5, 4.8, -6.5, 6.5), (0.0, 0.0, 1.05))
+    sampling_volume((5, 2, 2), bounces=2)
+    return scene
+
+
 SCENES = {
     "sphere_mirror": sphere_mirror,
     "curved_reflectors": curved_reflectors,
     "two_mirrors": two_mirrors,
     "moving_object": moving_object,
+    "bowl": bowl,
+    "wavy_sheet": wavy_sheet,
+    "vase": vase,
+    "knot": knot,
 }
 
 

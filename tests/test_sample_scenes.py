@@ -15,8 +15,10 @@ from blender_support import bpy_ready
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENES_DIR = ROOT / "sample_scenes"
-NAMES = ["sphere_mirror", "curved_reflectors", "two_mirrors", "moving_object"]
+GENERAL = ["bowl", "wavy_sheet", "vase", "knot"]  # issue 11's mirrors, among small balls
+NAMES = ["sphere_mirror", "curved_reflectors", "two_mirrors", "moving_object"] + GENERAL
 MIRROR_COLOUR = (0.9, 0.9, 0.9, 1.0)
+BALL_SHARE = 0.05  # ball radius / the mirror box's largest side
 
 
 def _open(path):
@@ -48,6 +50,49 @@ def _camera_path(bpy, scene):
         pts.append(np.array(scene.camera.matrix_world.translation))
     scene.frame_set(1)
     return np.array(pts)
+
+
+def _outside_view(scene, centre, radius) -> bool:
+    """Whether a ball lies wholly outside the scene camera's view (beside or behind it): beyond
+    one of the four side planes of the view pyramid, or behind the camera."""
+    cam = scene.camera
+    m = np.array(cam.matrix_world)
+    local = np.linalg.inv(m[:3, :3]) @ (np.asarray(centre) - m[:3, 3])  # camera space, looking down -z
+    if local[2] > radius:
+        return True
+    frame = [np.array(tuple(c)) for c in cam.data.view_frame(scene=scene)]  # the image's corners
+    for a, b in zip(frame, frame[1:] + frame[:1]):
+        n = np.cross(b, a)  # outward normal of the side plane through the eye and one image edge
+        if np.dot(n, local) / np.linalg.norm(n) > radius:
+            return True
+    return False
+
+
+def _general_rules(scene, mirrors, depsgraph):
+    """A general mirror: one smooth primitive with custom normals, eight balls of BALL_SHARE of
+    its size, at least two beside or behind the camera all along the path, 2 bounces, cells of
+    about 1/15 of the eye's distance."""
+    from addon.blender import scene as scn
+
+    assert scene.reflmorph.bounces == 2
+    (mirror,) = mirrors
+    assert mirror.data.has_custom_normals and len(mirror.data.polygons) >= 20_000
+    assert all(p.use_smooth and len(p.vertices) == 3 for p in mirror.data.polygons[:100])
+    lo, hi = _box(mirror, depsgraph)
+    radius = BALL_SHARE * np.max(hi - lo)
+    balls = [ob for ob in scene.objects if ob.name.endswith(" Ball")]
+    assert len(balls) == 8 and len({ob.material_slots[0].material.name for ob in balls}) == 8
+    for ob in balls:
+        b_lo, b_hi = _box(ob, depsgraph)
+        assert np.allclose(b_hi - b_lo, 2 * radius, rtol=0.02), ob.name
+    hidden = set(ob.name for ob in balls)
+    for f in [*range(1, 48, 6), 48]:
+        scene.frame_set(f)
+        hidden &= {ob.name for ob in balls if _outside_view(scene, ob.matrix_world.translation, radius)}
+    scene.frame_set(1)
+    assert len(hidden) >= 2, hidden
+    eye_distance = min(np.linalg.norm(p - (lo + hi) / 2) for p in _camera_path(None, scene))
+    assert eye_distance / scn.sampling_grid(scene).spacing.max() >= 12  # cells of about 1/15 of it
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -125,6 +170,8 @@ def test_scene_rules(name):
     assert tuple(bg.inputs["Color"].default_value)[:3] == pytest.approx(tuple(world.color))
     assert world.color[2] > world.color[0]  # grey-blue
 
+    if name in GENERAL:
+        _general_rules(scene, mirrors, depsgraph)
     if name == "two_mirrors":
         assert s.bounces == 2 and len(mirrors) == 2
         n = [np.array(m.matrix_world.to_3x3() @ m.data.polygons[0].normal) for m in mirrors]
@@ -159,6 +206,39 @@ def test_scene_builds_its_cache(name, tmp_path):
     assert cache.grid.count == math.prod(bpy.context.scene.reflmorph.resolution)
 
 
+@pytest.mark.slow  # Cycles renders
+@pytest.mark.parametrize("name", GENERAL)
+def test_cycles_reflects_the_engine_mirror(name):
+    """Cycles shades a general mirror with the normals the engine reflects: the floor and balls
+    Cycles shows in it (one bounce) are where an Embree trace of the engine's mesh, with its
+    interpolated corner normals, puts them."""
+    from addon.blender import scene as scn
+    from addon.blender.groundtruth import render_positions
+    from addon.blender.render import camera_matrices
+    from addon.core.mesh import Mesh
+    from addon.core.tracing import Tracer
+
+    from blender_support import pixel_rays
+
+    bpy = _open(SCENES_DIR / f"{name}.blend")
+    context, size = bpy.context, (240, 135)
+    scene = context.scene
+    scene.frame_set(24)
+    depsgraph = context.evaluated_depsgraph_get()
+    truth = render_positions(scene, size=size, reflections=1)
+    diffuse, _ = scn.diffuse_geometry(scn.diffuse_objects(context), depsgraph)
+    view_proj, eye = camera_matrices(scene, scene.camera, *size, depsgraph)
+    o, d = pixel_rays(view_proj, eye, *size)
+    on_mirror = Tracer(scn.reflector_meshes(context, depsgraph)).intersect(o, d)
+    hit = on_mirror.hit & truth.judged.ravel()
+    n = on_mirror.normal[hit]
+    r = d[hit] - 2 * np.sum(d[hit] * n, axis=1, keepdims=True) * n
+    seen = Tracer([Mesh(diffuse.positions, diffuse.triangles)]).intersect(on_mirror.point[hit], r, offset=1e-4)
+    off = np.linalg.norm(seen.point - truth.position.reshape(-1, 3)[hit], axis=1)
+    assert hit.sum() >= 0.95 * truth.judged.sum() > 1000
+    assert np.mean(off < 0.01) >= 0.97  # the rest: grazing pixels, where Cycles bends the normal
+
+
 def _fingerprint(path):
     """What the scene is made of: objects (type, size of the mesh, place at frames 1 and 48, materials,
     tags) and materials (colours)."""
@@ -168,7 +248,11 @@ def _fingerprint(path):
     for frame in (1, 48):
         scene.frame_set(frame)
         for ob in scene.objects:
-            mesh = (len(ob.data.vertices), len(ob.data.polygons)) if ob.type == "MESH" else None
+            mesh = None
+            if ob.type == "MESH":
+                co = np.empty(3 * len(ob.data.vertices))
+                ob.data.vertices.foreach_get("co", co)
+                mesh = (len(ob.data.vertices), len(ob.data.polygons), round(float(np.abs(co).sum()), 3))
             out[(ob.name, frame)] = (ob.type, mesh, tuple(np.round(np.array(ob.matrix_world), 4).ravel()),
                                      tuple(s.material.name if s.material else None for s in ob.material_slots),
                                      ob.reflmorph.reflector, ob.reflmorph.dynamic)

@@ -55,19 +55,61 @@ def _grid_triangles(rows: int, cols: int, wrap_cols: bool = False, wrap_rows: bo
 
 def lathe(profile, segments: int = 128, centre=(0.0, 0.0, 0.0), name: str = "lathe") -> Mesh:
     """A surface of revolution about the z axis: ``profile`` (n, 2) of (radius, height) points,
-    in order along the curve (radii > 0), revolved through ``segments`` steps. Smooth normals are
-    the profile's own (perpendicular to its tangent), so a densely sampled profile gives the
-    exact surface normals."""
+    in order along the curve, revolved through ``segments`` steps. Radii are > 0, except that
+    an end of the profile may lie on the axis (radius 0): the surface is closed there by one
+    pole vertex. Smooth normals are the profile's own (its tangent turned by -90 degrees in the
+    (radius, height) plane: outward for a profile that runs up the outside), so a densely
+    sampled profile gives the exact surface normals; at a pole they are along the axis."""
     rz = np.asarray(profile, np.float64)
+    pole = rz[:, 0] == 0.0
+    if np.any(rz[:, 0] < 0) or np.any(pole[1:-1]):
+        raise ValueError("a lathe profile needs radii > 0 (0 only at its ends)")
     tangent = np.gradient(rz, axis=0)
     tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
-    n_r, n_z = tangent[:, 1], -tangent[:, 0]  # the tangent turned by -90 degrees in the (r, z) plane
+    n_r = np.where(pole, 0.0, tangent[:, 1])
+    n_z = np.where(pole, np.sign(-tangent[:, 0]), -tangent[:, 0])
     phi = np.linspace(0, 2 * np.pi, segments, endpoint=False)
     cos, sin = np.cos(phi)[None, :], np.sin(phi)[None, :]
     v = np.stack([rz[:, :1] * cos, rz[:, :1] * sin, np.broadcast_to(rz[:, 1:], cos.shape * np.array([len(rz), 1]))], -1)
     n = np.stack([n_r[:, None] * cos, n_r[:, None] * sin, np.broadcast_to(n_z[:, None], v.shape[:2])], -1)
-    tris = _grid_triangles(len(rz), segments, wrap_cols=True)
-    return Mesh(v.reshape(-1, 3) + np.asarray(centre, float), tris, n.reshape(-1, 3), name)
+    # A pole ring's copies become its first vertex; the triangles that lose a corner go.
+    index = np.arange(v.shape[0] * segments).reshape(-1, segments)
+    index[pole] = index[pole][:, :1]
+    tris = index.ravel()[_grid_triangles(len(rz), segments, wrap_cols=True)]
+    tris = tris[(tris[:, 0] != tris[:, 1]) & (tris[:, 1] != tris[:, 2]) & (tris[:, 2] != tris[:, 0])]
+    used, tris = np.unique(tris, return_inverse=True)
+    return Mesh(v.reshape(-1, 3)[used] + np.asarray(centre, float), tris.reshape(-1, 3), n.reshape(-1, 3)[used], name)
+
+
+def shell_profile(outer, thickness: float, lip: int = 16) -> np.ndarray:
+    """The closed profile of a thin shell, for ``lathe``: the open (radius, height) curve
+    ``outer`` (a dense polyline starting on the axis and running up the outside), a semicircular
+    lip of diameter ``thickness`` (``lip`` points) at its far end, and ``outer`` offset inward by
+    ``thickness`` back to the axis. A bowl or a vase with a rounded rim."""
+    c = np.asarray(outer, np.float64)
+    tangent = np.gradient(c, axis=0)
+    tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
+    normal = np.stack([tangent[:, 1], -tangent[:, 0]], axis=1)  # outward, as lathe turns it
+    inner = c - thickness * normal
+    inner[c[:, 0] == 0.0, 0] = 0.0  # a point on the axis stays on it
+    a = np.linspace(0, np.pi, lip + 2)[1:-1, None]
+    rim = c[-1] - 0.5 * thickness * normal[-1] + 0.5 * thickness * (np.cos(a) * normal[-1] + np.sin(a) * tangent[-1])
+    return np.concatenate([c, rim, inner[::-1]])
+
+
+def bspline(control, samples: int) -> np.ndarray:
+    """A smooth curve from ``control`` points (n, d): the uniform cubic B-spline with its end
+    points tripled, so it starts and ends on them heading along the first and last legs;
+    ``samples`` points evenly spaced along its length."""
+    P = np.asarray(control, np.float64)
+    P = np.concatenate([P[:1], P[:1], P, P[-1:], P[-1:]])
+    u = np.linspace(0, 1, 64, endpoint=False)[:, None]
+    basis = np.concatenate([(1 - u) ** 3, 3 * u ** 3 - 6 * u ** 2 + 4, -3 * u ** 3 + 3 * u ** 2 + 3 * u + 1, u ** 3], 1) / 6
+    k = np.arange(len(P) - 3)[:, None] + np.arange(4)[None, :]  # each span's 4 control points
+    dense = np.concatenate([np.einsum("uj,sjd->sud", basis, P[k]).reshape(-1, P.shape[1]), P[-1:]])
+    along = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(dense, axis=0), axis=1))])
+    s = np.linspace(0, along[-1], samples)
+    return np.stack([np.interp(s, along, dense[:, d]) for d in range(P.shape[1])], axis=1)
 
 
 def wavy_sheet(half: float = 2.0, amplitude: float = 0.3, frequency: float = 1.5, cells: int = 160,
@@ -80,7 +122,8 @@ def wavy_sheet(half: float = 2.0, amplitude: float = 0.3, frequency: float = 1.5
     dy = amplitude * frequency * np.sin(frequency * X) * np.cos(frequency * Y)
     n = np.stack([-dx, -dy, np.ones_like(dx)], -1)
     v = np.stack([X, Y, Z], -1).reshape(-1, 3) + np.asarray(centre, float)
-    return Mesh(v, _grid_triangles(cells + 1, cells + 1), n.reshape(-1, 3), name)
+    # Reversed: wound counterclockwise seen from +z, the side its normals face.
+    return Mesh(v, _grid_triangles(cells + 1, cells + 1)[:, ::-1], n.reshape(-1, 3), name)
 
 
 def torus_knot(p: int = 2, q: int = 3, radius: float = 1.0, tube: float = 0.25, samples: int = 512, sides: int = 32,
