@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: setup test test-slow bench demo build docs clean
+.PHONY: setup test test-slow bench demo mirrors build docs clean
 
 setup: $(STAMP)
 
@@ -24,6 +24,9 @@ bench: setup
 
 demo: setup
 	$(PY) -m validation.demo
+
+mirrors: setup
+	$(PY) -m validation.mirrors
 
 build: setup
 	$(PY) tools/build_extension.py

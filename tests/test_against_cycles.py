@@ -1,20 +1,17 @@
 """The add-on's images against Cycles on the shipped scenes, on the CPU and the GPU path: per
 mirror pixel, how far (in pixels) the ray-traced image shows the point that reflection morphing
-shows there."""
-
-import shutil
+shows there (validation/measure.py: recall, precision, misses, spurious)."""
 
 import numpy as np
 import pytest
 
 from blender_support import bpy_ready
 
-pytestmark = pytest.mark.slow  # Cycles renders and the four scenes' caches: make test-slow
+pytestmark = pytest.mark.slow  # Cycles renders and the eight scenes' caches: make test-slow
 
-ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]
 PATHS = ("CPU", "GPU")
 SIZE = (320, 180)
-# (scene, frames, least share of mirror pixels within 1 px of Cycles)
+# (scene, frames, least recall: share of mirror pixels within 1 px of Cycles)
 CASES = [
     ("sphere_mirror", (1, 30), 0.95),
     ("two_mirrors", (1, 30), 0.95),
@@ -22,35 +19,30 @@ CASES = [
     # Concave torus parts show a point more than once; one image per layer is kept.
     ("curved_reflectors", (1,), 0.94),
 ]
+# Issue 11's general mirrors, at validation.measure's frames (between sampling locations) and
+# size: what reflection morphing must reach on each (recall and precision at 1 px).
+GENERAL_TARGET = 0.97
+# Today's method (least over the three frames and both paths, llvmpipe, 2026-12-15: bowl 34.4% /
+# 41.5%, wavy sheet 13.5% / 38.6%, vase 71.4% / 93.6%, knot 28.1% / 74.7%), asserted a little
+# below so that a regression shows; raise them as the method improves: (scene, recall, precision).
+GENERAL_FLOORS = [
+    ("bowl", 0.32, 0.39),
+    ("wavy_sheet", 0.12, 0.36),
+    ("vase", 0.69, 0.91),
+    ("knot", 0.26, 0.72),
+]
 
 
 @pytest.fixture(scope="module")
 def results(tmp_path_factory):
-    bpy = bpy_ready()
-    from addon.blender import scene as scn
-    from addon.blender.gpu import shaders
-    from addon.blender.render import render_camera
-    from addon.blender.view import ReflectionView
-    from addon.blender.groundtruth import render_positions
+    bpy_ready()
+    from validation.measure import measure_scene
 
     out = {}
     for name, frames, _ in CASES:
-        folder = tmp_path_factory.mktemp(name)
-        shutil.copy(ROOT / "sample_scenes" / f"{name}.blend", folder)
-        bpy.ops.wm.open_mainfile(filepath=str(folder / f"{name}.blend"))
-        assert bpy.ops.reflmorph.build_cache() == {"FINISHED"}
-        context = bpy.context
-        cache = scn.open_current_cache(context)
-        views = {path: ReflectionView(context, cache, path=path) for path in PATHS}
-        assert all(view.path == path for path, view in views.items())
-        for frame in frames:
-            context.scene.frame_set(frame)
-            truth = render_positions(context.scene, size=SIZE, reflections=context.scene.reflmorph.bounces)
-            for path, view in views.items():
-                f = render_camera(context, cache, size=SIZE, view=view, mode=shaders.POSITION)
-                out[name, frame, path] = truth.error_of(f.colour)
-            f = render_camera(context, cache, size=SIZE, view=views["CPU"], mode=shaders.POSITION, reflections="envmap")
-            out[name, frame, "envmap"] = truth.error_of(f.colour)
+        out[name] = measure_scene(name, tmp_path_factory.mktemp(name), frames, SIZE, methods=(*PATHS, "envmap"))
+    for name, _, _ in GENERAL_FLOORS:
+        out[name] = measure_scene(name, tmp_path_factory.mktemp(name), methods=PATHS)
     return out
 
 
@@ -58,11 +50,36 @@ def results(tmp_path_factory):
 @pytest.mark.parametrize("name, frames, least", CASES)
 def test_morphing_agrees_with_cycles(results, name, frames, least, path):
     for frame in frames:
-        e = results[name, frame, path]
+        e = results[name].errors[frame, path]
         assert e.mask.sum() > 1000
-        assert e.share_within(1.0) >= least, (frame, e.share_within(1.0))
+        assert e.recall() >= least, (frame, e.recall())
+        assert e.precision() >= least, (frame, e.precision())
         # No reflection where the mirror shows only the sky (two images blended, torn patches).
         assert e.spurious_share() <= 0.01, (frame, e.spurious_share())
+
+
+@pytest.mark.parametrize("path", PATHS)
+@pytest.mark.parametrize("name, least_recall, least_precision", GENERAL_FLOORS)
+def test_general_mirrors_against_cycles(results, name, least_recall, least_precision, path):
+    """Today's floors on the general mirrors; the aim is GENERAL_TARGET for both."""
+    m = results[name]
+    assert least_recall < GENERAL_TARGET and least_precision < GENERAL_TARGET
+    for frame in m.frames:
+        assert m.corner_weight[frame] <= 0.25  # between sampling locations
+        e = m.errors[frame, path]
+        assert e.mask.sum() > 2000
+        assert e.recall() >= least_recall, (frame, e.recall())
+        assert e.precision() >= least_precision, (frame, e.precision())
+
+
+@pytest.mark.parametrize("name", [name for name, _, _ in GENERAL_FLOORS])
+def test_general_mirrors_show_balls_only_the_mirror_sees(results, name):
+    """At least two balls are seen only in the mirror (none of their pixels directly) at some
+    measured frame."""
+    m = results[name]
+    only_mirrored = {ball for (frame, ball), (direct, mirrored) in m.seen.items()
+                     if ball.endswith(" Ball") and direct == 0 and mirrored > 0}
+    assert len(only_mirrored) >= 2, only_mirrored
 
 
 def _clipped_mean(e, cap=9.0):
@@ -73,6 +90,6 @@ def _clipped_mean(e, cap=9.0):
 @pytest.mark.parametrize("name", ["sphere_mirror", "moving_object"])
 def test_environment_map_is_ten_times_worse(results, name, path):
     for frame in (1, 30):
-        morph, env = results[name, frame, path], results[name, frame, "envmap"]
+        morph, env = results[name].errors[frame, path], results[name].errors[frame, "envmap"]
         assert _clipped_mean(env) >= 10 * _clipped_mean(morph)
-        assert env.share_within(1.0) < 0.1
+        assert env.recall() < 0.1
