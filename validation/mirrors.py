@@ -55,7 +55,7 @@ def main(argv=None) -> int:
         worst[name] = (min(e.recall() for e in m.errors.values()), min(e.precision() for e in m.errors.values()))
     print(f"\nLeast over frames and paths (aim: both >= {100 * TARGET:.0f}%):")
     for name, (r, p) in worst.items():
-        print(f"  {name:<14} recall {100 * r:5.1f}%  precision {100 * p:5.1f}%")
+        print(f"  {name:<18} recall {100 * r:5.1f}%  precision {100 * p:5.1f}%")
     print(f"\nheat maps in {out}; done in {time.perf_counter() - start:.0f} s")
     return 0
 
