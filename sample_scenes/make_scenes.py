@@ -67,7 +67,7 @@ FLOOR_TILES = 16  # tiles per side, 1 unit each, centred on the origin
 VOLUME_MARGIN = 0.25  # between the camera path's box and the sampling volume's faces
 MIN_CAMERA_DISTANCE = 2.0  # from the camera to any reflector's bounding box
 BALL_SHARE = 0.05  # a general mirror's balls: radius / the largest side of the mirror's box
-NORMAL_TOLERANCE = 1e-3  # Blender's stored custom normals against the engine's (unit vectors)
+NORMAL_TOLERANCE = 5e-3  # Blender's stored custom normals against the engine's: it quantises them (~6e-4 here)
 PALETTE = {
     "Red": (0.80, 0.05, 0.05, 1.0),
     "Green": (0.05, 0.60, 0.10, 1.0),
