@@ -3,8 +3,9 @@
 Per version, a virtual environment .venvs/bpy-<version>/ (kept while its requirements stay the
 same) with that release's bpy module on its Python, the numpy its bpy asks for, and the rest of
 requirements.txt; in it ``pytest`` (the default suite) and ``python -m validation.demo --quick``
-(the share of mirror pixels within 1 px of Cycles). A summary table at the end; the exit status is
-1 if any version failed. Logs and results: out/matrix/bpy-<version>/.
+(its recall and precision at 1 px: of the mirror pixels where Cycles shows an object, and of
+those where the morph shows one, the shares within 1 px of Cycles). A summary table at the end;
+the exit status is 1 if any version failed. Logs and results: out/matrix/bpy-<version>/.
 
 Standard library only: it runs on any Python 3 (make uses python3).
 """
@@ -34,8 +35,9 @@ MATRIX = (
     ("3.11", {"bpy": "5.0.1", "numpy": "1.26.4"}),  # bpy pins numpy 1.26.4
     ("3.13", {}),  # the newest release, the development version: requirements.txt as it is
 )
-# The demo's floor, as tests/test_against_cycles.py asks of the same scene.
-LEAST_WITHIN_1PX = 0.95
+# The demo's floor for recall and for precision, as tests/test_against_cycles.py asks of the same scene.
+LEAST_SHARE = 0.95
+MEASURES = ("recall", "precision")  # demo.json's figures, addon/core/compare.py's
 # Limits in seconds, about 4x the slowest measured here (install 35 s, suite 300 s, demo 60 s):
 # a hung interpreter exit must fail the run inside CI's time, not stall it.
 INSTALL_TIMEOUT, TESTS_TIMEOUT, DEMO_TIMEOUT = 600, 1200, 300
@@ -49,7 +51,7 @@ class Result:
     passed: int = 0
     failed: int = 0  # failures and errors
     skipped: int = 0
-    within_1px: float | None = None
+    demo: dict | None = None  # measure -> reflection morphing's figure, from demo.json
     seconds: float = 0.0
     problem: str = ""  # why the version failed, empty when it passed
 
@@ -133,23 +135,31 @@ def run_version(python_minor: str, pins: dict) -> Result:
         if status != 0 or not summary.exists():
             problems["demo"] = f"demo exited {status}"
         else:
-            result.within_1px = json.loads(summary.read_text())["within_1px"]["reflection morphing"]
-            if result.within_1px < LEAST_WITHIN_1PX:
-                problems["demo"] = f"demo: {100 * result.within_1px:.1f}% within 1 px"
+            figures = json.loads(summary.read_text())
+            result.demo = {m: figures[m]["reflection morphing"] for m in MEASURES}
+            low = [m for m in MEASURES if not result.demo[m] >= LEAST_SHARE]  # NaN precision is low too
+            if low:
+                problems["demo"] = f"demo: {_figures(result)} (least {100 * LEAST_SHARE:.0f}%)"
         if problems:
             step = next(iter(problems))
             result.problem = "; ".join(problems.values())
     except (subprocess.SubprocessError, OSError) as e:
         result.problem = f"{step}: {e}"
     result.seconds = time.perf_counter() - start
-    print(f"{result.name}: {result.passed} passed, {result.failed} failed, demo "
-          f"{'-' if result.within_1px is None else f'{100 * result.within_1px:.1f}%'} within 1 px, "
+    print(f"{result.name}: {result.passed} passed, {result.failed} failed, demo {_figures(result)}, "
           f"{result.seconds:.0f} s{': FAILED, ' + result.problem if result.problem else ''}", flush=True)
     log = out / f"{step}.log"
     if result.problem and log.exists():
         print(f"--- the last lines of {log.relative_to(ROOT)}:", *log.read_text(errors="replace").splitlines()[-30:],
               sep="\n", flush=True)
     return result
+
+
+def _figures(result: Result) -> str:
+    """The demo's recall and precision, or "-" where the demo gave none."""
+    if result.demo is None:
+        return "-"
+    return " / ".join(f"{m} {100 * result.demo[m]:.1f}%" for m in MEASURES)
 
 
 def _logged(cmd, log_path: Path, timeout: float) -> int:
@@ -165,12 +175,12 @@ def _logged(cmd, log_path: Path, timeout: float) -> int:
 
 
 def table(results: list[Result]) -> str:
-    rows = [("Blender (bpy)", "Python", "numpy", "tests passed", "failed", "skipped", "demo within 1 px", "seconds",
-             "")]
+    rows = [("Blender (bpy)", "Python", "numpy", "tests passed", "failed", "skipped",
+             *(f"demo {m}" for m in MEASURES), "seconds", "")]
     for r in results:
-        figure = f"{100 * r.within_1px:.1f}%" if r.within_1px is not None else "-"
+        figures = [f"{100 * r.demo[m]:.1f}%" if r.demo is not None else "-" for m in MEASURES]
         rows.append((r.name.removeprefix("bpy-"), r.python, r.numpy, str(r.passed), str(r.failed), str(r.skipped),
-                     figure, f"{r.seconds:.0f}", r.problem or "ok"))
+                     *figures, f"{r.seconds:.0f}", r.problem or "ok"))
     widths = [max(len(row[i]) for row in rows) for i in range(len(rows[0]))]
     return "\n".join("  ".join(c.ljust(w) for c, w in zip(row, widths)).rstrip() for row in rows)
 

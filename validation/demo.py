@@ -5,7 +5,8 @@ between sampling locations renders the mirror three ways (an environment map, Cy
 tracing, reflection morphing), measures each one's reflection error against Cycles pixel by
 pixel, and writes out/figure1.png (the three images over their error heat maps), a flythrough
 of the camera path (out/flythrough/*.png, and out/flythrough.mp4 where ffmpeg is built in)
-and prints a table of frame times and errors; out/demo.json holds the errors' figures.
+and prints a table of frame times and errors (validation/measure.py's); out/demo.json holds
+each method's recall and precision at 1 px (addon/core/compare.py).
 
 ``--quick`` (the test matrix's check of every Blender version): half the size, 16 Cycles
 samples, no flythrough; the same comparison with Cycles.
@@ -59,6 +60,7 @@ def main(out: Path = ROOT / "out", quick: bool = False) -> int:
     from addon.core.compare import heat_map
     from addon.blender.groundtruth import render_cycles, render_positions
     from validation.figure import compose, to_srgb8
+    from validation.measure import table_header, table_row
     from validation.session import open_copy
     from validation.shipped import scene_file
 
@@ -97,17 +99,17 @@ def main(out: Path = ROOT / "out", quick: bool = False) -> int:
         [[to_srgb8(env.colour), to_srgb8(cycles), to_srgb8(morph.colour)],
          [heat_map(e_env), _positions_image(truth), heat_map(e_morph)]],
         [["Environment map (cube map at the mirror centre)", f"Cycles, ray traced ({samples} samples)", "Reflection morphing"],
-         [f"env. map vs Cycles: {100 * e_env.share_within(1):.1f}% of mirror px within 1 px",
+         [f"env. map vs Cycles: {100 * e_env.recall():.1f}% of mirror px within 1 px",
           "what each pixel sees (Cycles, position-coded)",
-          f"morphing vs Cycles: {100 * e_morph.share_within(1):.1f}% within 1 px"]],
+          f"morphing vs Cycles: {100 * e_morph.recall():.1f}% within 1 px"]],
         title=f"{SCENE}.blend, frame {FRAME}: heat maps blue 0 px .. red >= 8 px off, magenta missed, "
               "yellow shown on the sky")
     write_png(out / "figure1.png", figure)
     (out / "demo.json").write_text(json.dumps({
         "blender": bpy.app.version_string, "scene": SCENE, "frame": FRAME, "size": list(size), "cycles_samples": samples,
         "mirror_pixels": int(truth.judged.sum()),
-        "within_1px": {"environment map": float(e_env.share_within(1)),
-                       "reflection morphing": float(e_morph.share_within(1))},
+        "recall": {"environment map": e_env.recall(), "reflection morphing": e_morph.recall()},
+        "precision": {"environment map": e_env.precision(), "reflection morphing": e_morph.precision()},
     }, indent=1))
 
     if quick:
@@ -117,12 +119,10 @@ def main(out: Path = ROOT / "out", quick: bool = False) -> int:
         times = _flythrough(context, cache, view, size, out)
 
     print(f"\nFrame {FRAME} at {size[0]}x{size[1]}, reflections against Cycles ({int(truth.judged.sum()):,} mirror pixels):")
-    print(f"  {'method':<24} {'per frame':>12} {'within 1 px':>12} {'within 2 px':>12} {'missed':>8} {'on sky':>8}")
-    print(f"  {'environment map':<24} {t_env * 1000:10.0f}ms {100 * e_env.share_within(1):11.1f}% "
-          f"{100 * e_env.share_within(2):11.1f}% {100 * e_env.misses():7.1f}% {100 * e_env.spurious_share():7.1f}%")
-    print(f"  {f'Cycles ({samples} spp)':<24} {t_cycles:11.1f}s {'(reference)':>12}")
-    print(f"  {'reflection morphing':<24} {t_morph * 1000:10.0f}ms {100 * e_morph.share_within(1):11.1f}% "
-          f"{100 * e_morph.share_within(2):11.1f}% {100 * e_morph.misses():7.1f}% {100 * e_morph.spurious_share():7.1f}%")
+    print(table_header("per frame"))
+    print(table_row("environment map", f"{t_env * 1000:.0f}ms", e_env))
+    print(f"  {f'Cycles ({samples} spp)':<24} {f'{t_cycles:.1f}s':>12} {'(reference)':>12}")
+    print(table_row("reflection morphing", f"{t_morph * 1000:.0f}ms", e_morph))
     if times:
         print(f"  flythrough frames: {1000 * np.median(times):.0f} ms median (offscreen, software GPU: llvmpipe here)")
     print(f"\nwrote {out / 'figure1.png'}; done in {time.perf_counter() - start:.0f} s")

@@ -3,7 +3,7 @@
 sample_scenes/*.blend are saved by Blender ``SAVED_WITH``: an older Blender cannot read them (4.2:
 "not a blend file") or reads them with losses (4.5: "File written by newer Blender binary", no
 BLENDER_EEVEE engine). There the scenes are built once by sample_scenes/make_scenes.py in the
-running version, into out/scenes/blender-<version>-<digest of make_scenes.py>/, and reused.
+running version, into out/scenes/blender-<version>-<digest of SOURCES>/, and reused.
 """
 
 from __future__ import annotations
@@ -18,6 +18,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 SCENES = ROOT / "sample_scenes"
 MAKE_SCENES = SCENES / "make_scenes.py"
+# What the built scenes are made from: the script and the general mirrors' meshes.
+SOURCES = (MAKE_SCENES, ROOT / "addon" / "core" / "primitives.py")
 SAVED_WITH = (5, 0)  # bpy 5.0.1 wrote the shipped files
 
 
@@ -28,7 +30,7 @@ def scene_file(name: str) -> Path:
 
     if tuple(bpy.app.version[:2]) >= SAVED_WITH:
         return SCENES / f"{name}.blend"
-    digest = hashlib.sha256(MAKE_SCENES.read_bytes()).hexdigest()[:12]
+    digest = hashlib.sha256(b"".join(p.read_bytes() for p in SOURCES)).hexdigest()[:12]
     folder = ROOT / "out" / "scenes" / f"blender-{'.'.join(map(str, bpy.app.version))}-{digest}"
     if not folder.is_dir():
         _build(folder)
