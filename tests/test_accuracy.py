@@ -126,7 +126,8 @@ def test_two_facing_mirrors_second_order(tmp_path):
 def test_no_patch_across_an_occlusion_edge(tmp_path):
     """One reflector of two parallel steps, the near one hiding part of the far one: the rays
     on either side of the near step's edge start a whole unit apart, and a patch between them
-    would reflect points from thin air. Every valid answer lies on a step, exactly."""
+    would reflect points from thin air. The steps are two charts (charts.py), each with its own
+    map; every valid answer in either lies on a step, exactly, and most points have one."""
     near = quad([0.0, -1.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.5])
     far = quad([-1.0, 1.0, 0.0], [0.0, 1.5, 0.0], [0.0, 0.0, 1.5])
     steps = Mesh(np.concatenate([near.vertices, far.vertices]),
@@ -136,14 +137,16 @@ def test_no_patch_across_an_occlusion_edge(tmp_path):
     cache = build_cache([steps], [], grid, BuildSettings(ray_map=128), tmp_path / "steps.reflmorph", box=box)
     P = np.random.default_rng(3).uniform([0.3, -1.0, -1.0], [4.0, 1.0, 1.0], (100_000, 3))
     eye = cache.grid.locations()[0]
-    (p,) = cache.project(P, 0)
-    A = p.reflection_point[p.valid]
-    on_near, on_far = np.abs(A[:, 0]) < 1e-4, np.abs(A[:, 0] + 1) < 1e-4
-    assert p.valid.sum() > 0.8 * len(P)
-    assert np.all(on_near | on_far)
-    exact = np.where(on_near[:, None], plane_reflection([0, 0, 0], [1, 0, 0], eye, P[p.valid]),
-                     plane_reflection([-1, 0, 0], [1, 0, 0], eye, P[p.valid]))
-    assert np.abs(A - exact).max() < 1e-3
+    layers = cache.project(P, 0)
+    assert [p.layer for p in layers] == [(0,), (1,)]
+    for p in layers:
+        A = p.reflection_point[p.valid]
+        on_near, on_far = np.abs(A[:, 0]) < 1e-4, np.abs(A[:, 0] + 1) < 1e-4
+        assert np.all(on_near | on_far)
+        exact = np.where(on_near[:, None], plane_reflection([0, 0, 0], [1, 0, 0], eye, P[p.valid]),
+                         plane_reflection([-1, 0, 0], [1, 0, 0], eye, P[p.valid]))
+        assert np.abs(A - exact).max() < 1e-3
+    assert np.logical_or.reduce([p.valid for p in layers]).sum() > 0.8 * len(P)
 
 
 def test_blend_keeps_to_one_image(sphere_cache, sphere_scene):

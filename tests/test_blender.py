@@ -206,7 +206,9 @@ def test_a_curve_is_a_reflector(bpy, tmp_path):
     from addon.core import load_cache
 
     cache = load_cache(tmp_path / "scene.reflmorph")
-    assert [r["name"] for r in cache.manifest["reflectors"]] == [tube.name] and cache.layers == [(0,)]
+    # A torus: its inner half is a saddle, so it is cut into charts, each a first-bounce layer.
+    assert cache.objects == [tube.name] and len(cache.manifest["reflectors"]) > 1
+    assert cache.layers == [(k,) for k in range(len(cache.manifest["reflectors"]))]
 
 
 def test_after_a_command_line_build_the_panel_uses_the_cache(bpy, tmp_path):

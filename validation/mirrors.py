@@ -42,8 +42,9 @@ def main(argv=None) -> int:
     for name in args.scenes:
         m = measure_scene(name, out / name, size=size, methods=paths)
         stats = m.manifest["stats"]
+        per = stats["seconds_per_location"]  # None: every location was kept from an earlier build
         print(f"\n{name}: {m.locations} sampling locations, cache built in {m.build_seconds:.1f} s "
-              f"({stats['seconds_per_location']:.2f} s and {stats['bytes_per_location'] / 1e6:.1f} MB per location), "
+              f"({'-' if per is None else f'{per:.2f}'} s and {stats['bytes_per_location'] / 1e6:.1f} MB per location), "
               f"live path prepared in {m.view_seconds:.1f} s")
         print(f"Reflections against Cycles at {size[0]}x{size[1]}, per frame (heaviest corner weight):")
         print(table_header("frame"))

@@ -119,7 +119,7 @@ def reflector_meshes(context, depsgraph=None, objects=None) -> list[Mesh]:
 
 def cache_reflector_objects(context, cache) -> list:
     """The scene's objects a cache was built for, by name (for a scene with none tagged)."""
-    names = [r["name"] for r in cache.manifest["reflectors"]]
+    names = cache.objects
     objects = [context.view_layer.objects.get(n) for n in names]
     missing = [n for n, ob in zip(names, objects) if ob is None]
     if missing:

@@ -8,6 +8,7 @@ from collections import OrderedDict
 import gpu
 import numpy as np
 
+from ..core import charts
 from ..core.subdivision import ReflectedMesh, map_views, subdivide
 from . import scene as scn
 from .gpu import envmap, shaders
@@ -65,6 +66,26 @@ def _merged(a: ReflectedMesh, b: ReflectedMesh, label_offset: int) -> ReflectedM
                          np.concatenate([a.labels, b.labels + label_offset]))
 
 
+def _portals(pieces) -> ReflectedMesh:
+    """The charts' own triangles as reflected geometry, labelled by chart."""
+    positions, normals, triangles, labels, n = [], [], [], [], 0
+    for k, c in enumerate(pieces):
+        m = c.core
+        normal = np.zeros_like(m.vertices)
+        np.add.at(normal, m.triangles.ravel(), m.corner_normals.reshape(-1, 3).astype(np.float64))
+        positions.append(m.vertices)
+        normals.append(normal / np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-30))
+        triangles.append(m.triangles.astype(np.int64) + n)
+        labels.append(np.full(len(m.triangles), k))
+        n += len(m.vertices)
+    if not pieces:
+        return ReflectedMesh(np.zeros((0, 3)), np.zeros((0, 3), np.int64), {"normal": np.zeros((0, 3)), "uv": np.zeros((0, 2))},
+                             np.zeros(0, np.int64))
+    positions = np.concatenate(positions)
+    return ReflectedMesh(positions, np.concatenate(triangles), {"normal": np.concatenate(normals),
+                         "uv": np.zeros((len(positions), 2))}, np.concatenate(labels))
+
+
 def gpu_path_available() -> bool:
     """Whether the GPU path's shaders compile here (else the CPU path is used)."""
     try:
@@ -89,22 +110,23 @@ class ReflectionView:
         self.cache = cache
         self.renderer = ReflectionRenderer()
         self.background = world_colour(context.scene)
-        self.reflectors, self.mirrors, self._reflector_data = [], [], []
-        for k, ob in enumerate(scn.reflector_objects(context)):
+        self.mirrors, self._reflector_data = [], []
+        reflectors = scn.reflector_objects(context)
+        for ob in reflectors:
             d = scn.mesh_data(ob, depsgraph)
-            self.reflectors.append((k, ReflectionRenderer.reflector_batch(d.positions, d.triangles, "id")))
             tint = scn.material_of(ob, 0).colour if len(ob.material_slots) else (1.0, 1.0, 1.0, 1.0)
             self.mirrors.append((ReflectionRenderer.reflector_batch(d.positions, d.triangles, "mirror"), tint))
             self._reflector_data.append((d, tint))
+        # The engine's reflectors are the mirrors' charts, cut as the build cut them (charts.py).
+        pieces = charts.split(scn.reflector_meshes(context, depsgraph, reflectors)) if reflectors else []
+        self.reflectors = [(k, ReflectionRenderer.reflector_batch(c.core.vertices, c.core.triangles, "id"))
+                           for k, c in enumerate(pieces)]
         diffuse = scn.diffuse_objects(context)
         mesh, groups = scn.diffuse_geometry([ob for ob in diffuse if not ob.reflmorph.dynamic], depsgraph)
         surfaces = [surface_of(g.material) for g in groups]
-        # The reflectors themselves, as seen in reflections: portals onto the next bounce.
-        reflectors = scn.reflector_objects(context)
-        portal_mesh, portal_groups = scn.diffuse_geometry(reflectors, depsgraph)
-        index = {ob.name: k for k, ob in enumerate(reflectors)}
-        mesh = _merged(mesh, portal_mesh, len(surfaces))
-        surfaces += [Surface(portal=index[g.object_name]) for g in portal_groups]
+        # The reflectors themselves, as seen in reflections: portals onto the next bounce, chart by chart.
+        mesh = _merged(mesh, _portals(pieces), len(surfaces))
+        surfaces += [Surface(portal=int(k)) for k in charts.portal_ids(pieces)]
         mesh.attributes["owner"] = Geometry(mesh, surfaces).vertex_owner()[:, None].astype(np.float64)
         self.static_geometry = Geometry(refined(cache, mesh), surfaces)
         self.levels = cache.settings.bounces

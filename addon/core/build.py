@@ -17,7 +17,7 @@ from typing import Callable
 
 import numpy as np
 
-from . import cachefile
+from . import cachefile, charts
 from .buildlock import BuildLock
 from .cacheschema import Identity, known_sizes
 from .errors import BuildCancelled, CorruptCacheError, InputError, MemoryBudgetError
@@ -60,8 +60,13 @@ def estimate(grid: Grid, settings: BuildSettings, n_reflectors: int) -> Estimate
 
 
 def inputs_hash(reflectors: list[Mesh], grid: Grid, settings: BuildSettings, box) -> str:
-    """What a cache depends on. Diffuse objects are not part of it: they may move freely."""
-    return cachefile.inputs_digest(grid.to_json(), settings.to_json(), box, [m.digest() for m in reflectors])
+    """What a cache depends on: the reflectors' charts (as traced), grid, settings and box.
+    Diffuse objects are not part of it: they may move freely."""
+    return _inputs_digest(charts.split(reflectors), grid, settings, box)
+
+
+def _inputs_digest(pieces: list[charts.Chart], grid: Grid, settings: BuildSettings, box) -> str:
+    return cachefile.inputs_digest(grid.to_json(), settings.to_json(), box, [c.traced.digest() for c in pieces])
 
 
 def check_inputs(reflectors, grid: Grid, settings: BuildSettings, box) -> Estimate:
@@ -124,18 +129,22 @@ def _inside_closed(mesh: Mesh, points: np.ndarray) -> np.ndarray:
 class _Scene:
     """Embree scenes shared by every worker of one build."""
 
-    def __init__(self, reflectors, box, settings):
-        self.reflectors = reflectors
+    def __init__(self, pieces: list[charts.Chart], box, settings, ray_map: int):
+        self.reflectors = [c.traced for c in pieces]
         self.box = box
         self.settings = settings
-        self.primary = [Tracer([m]) for m in reflectors]
-        self.secondary = Tracer(reflectors)
+        self.ray_map = ray_map
+        # A chart's map sees its margin too; the bounces hit each chart's own triangles once.
+        self.primary = [Tracer([m]) for m in self.reflectors]
+        self.secondary = Tracer([c.core for c in pieces])
+        self.onto = charts.portal_ids(pieces)
 
     def build_location(self, eye) -> tuple[dict[str, np.ndarray], dict, float]:
         """Arrays and stats of one location (a pure function of the inputs) and seconds taken."""
         t0 = time.perf_counter()
         s = self.settings
-        rays = trace_location(eye, self.reflectors, self.primary, self.secondary, self.box, s.ray_map, s.bounces)
+        rays = trace_location(eye, self.reflectors, self.primary, self.secondary, self.box, self.ray_map, s.bounces,
+                              self.onto)
         octree = RayOctree.build(rays, self.box, s.seed_stride, s.octree_depth, s.max_extra_depth, s.max_leaf_rays)
         seconds = time.perf_counter() - t0
         arrays = {**rays.to_arrays(), **octree.to_arrays()}
@@ -177,18 +186,20 @@ def build_cache(reflectors: list[Mesh], occluders: list[Mesh] | None = None, gri
         box = scene_box(reflectors + list(occluders or []), [grid.lo, grid.hi])
     box = check_box(*box)
     est = check_inputs(reflectors, grid, settings, box)
+    pieces = charts.split(reflectors)
+    sizes = known_sizes(settings, len(pieces), len(reflectors))
     folder = cachefile.make_folder(path)
-    digest = inputs_hash(reflectors, grid, settings, box)
+    digest = _inputs_digest(pieces, grid, settings, box)
     describe = f"{grid.count} locations {grid.shape}, {settings.describe()}, reflectors {[m.name for m in reflectors]}"
     with BuildLock(folder, digest, describe, cancel, notice):
         cachefile.remove_temporaries(folder)
         todo = [k for k in range(grid.count) if shard is None or k % shard[1] == shard[0]]
-        stats = _kept(folder, todo, digest, box, known_sizes(settings, len(reflectors)), grid)
+        stats = _kept(folder, todo, digest, box, sizes, grid)
         pending = [k for k in todo if k not in stats]
         _check_disk(folder, est.disk_bytes // grid.count * len(pending))
-        cancelled = _build(_Scene(reflectors, box, settings), folder, grid, digest, pending, stats, len(todo),
+        cancelled = _build(_Scene(pieces, box, settings, sizes["W"]), folder, grid, digest, pending, stats, len(todo),
                            workers, progress, cancel)
-        record = _manifest(grid, settings, box, reflectors, digest, stats)
+        record = _manifest(grid, settings, box, reflectors, pieces, digest, stats)
         # A cancelled build still records what it has, so a reader can say how far it got.
         cachefile.write_json(folder / (cachefile.shard_name(*shard) if shard else cachefile.MANIFEST), record)
     if cancelled:
@@ -258,7 +269,7 @@ def _build(scene, folder, grid, digest, pending, stats, total, workers, progress
     return cancelled
 
 
-def _manifest(grid, settings, box, reflectors, digest, stats: dict[int, dict]) -> dict:
+def _manifest(grid, settings, box, reflectors, pieces, digest, stats: dict[int, dict]) -> dict:
     entries = [{"index": k, "file": cachefile.location_name(k), "bytes": stats[k]["bytes"], "layers": stats[k]["layers"],
                 "file_bytes": stats[k]["file_bytes"], "sha256": stats[k]["sha256"],
                 "rays_per_leaf_avg": stats[k]["rays_per_leaf_avg"], "rays_per_leaf_max": stats[k]["rays_per_leaf_max"],
@@ -270,8 +281,10 @@ def _manifest(grid, settings, box, reflectors, digest, stats: dict[int, dict]) -
         "grid": grid.to_json(),
         "settings": settings.to_json(),
         "box": [np.asarray(box[0]).tolist(), np.asarray(box[1]).tolist()],
-        "reflectors": [{"name": m.name, "digest": m.digest(), "triangles": int(len(m.triangles)),
-                        "bounds": [m.bounds[0].tolist(), m.bounds[1].tolist()]} for m in reflectors],
+        # The engine's reflectors are the charts (charts.py), each naming the object it is of.
+        "reflectors": [{"name": c.name, "object": reflectors[c.reflector].name, "digest": c.traced.digest(),
+                        "triangles": int(len(c.own)), "bounds": [c.traced.bounds[0].tolist(), c.traced.bounds[1].tolist()]}
+                       for c in pieces],
         "locations": entries,
         "stats": _summary(entries),
     }

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import cachefile, morph
+from . import cachefile, charts, morph
 from .cacheschema import Identity, known_sizes
 from .errors import CacheError, CorruptCacheError, MemoryBudgetError, StaleCacheError
 from .grid import CellLocation, Grid
@@ -38,7 +38,8 @@ class Cache:
         self.settings = BuildSettings.from_json(manifest["settings"])
         self.box = tuple(np.asarray(b, np.float64) for b in manifest["box"])
         self.inputs_hash = manifest["inputs"]
-        self.sizes = known_sizes(self.settings, len(manifest["reflectors"]))
+        self.objects = list(dict.fromkeys(r["object"] for r in manifest["reflectors"]))
+        self.sizes = known_sizes(self.settings, len(manifest["reflectors"]), len(self.objects))
         self.resident = resident
         self._loaded = Lru(resident)  # location index -> LocationProjector
 
@@ -66,13 +67,17 @@ class Cache:
         (empty: the same). The scene box is the cache's own: diffuse objects may move freely."""
         out = []
         if reflectors is not None:
-            built = self.manifest["reflectors"]
             names = [m.name for m in reflectors]
-            if [r["name"] for r in built] != names:
-                out.append(f"reflectors are now {names or 'none'}, the cache has {[r['name'] for r in built]}")
+            if names != self.objects:
+                out.append(f"reflectors are now {names or 'none'}, the cache has {self.objects}")
             else:
-                out += [f"reflector '{m.name}' moved or changed" for m, r in zip(reflectors, built)
-                        if m.digest() != r["digest"]]
+                digests = {}
+                for c in charts.split(reflectors):
+                    digests.setdefault(reflectors[c.reflector].name, []).append(c.traced.digest())
+                built = {}
+                for r in self.manifest["reflectors"]:
+                    built.setdefault(r["object"], []).append(r["digest"])
+                out += [f"reflector '{n}' moved or changed" for n in names if digests[n] != built[n]]
         if grid is not None and grid.to_json() != self.grid.to_json():
             out.append(f"sampling grid {grid.shape} from {np.round(grid.lo, 3).tolist()} to {np.round(grid.hi, 3).tolist()}, "
                        f"the cache's is {self.grid.shape} from {np.round(self.grid.lo, 3).tolist()} to "

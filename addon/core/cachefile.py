@@ -30,7 +30,7 @@ from . import cacheschema as schema
 from .errors import CacheError, CorruptCacheError, InputError
 
 FORMAT = "reflection-morphing-cache"
-VERSION = 2
+VERSION = 3
 MANIFEST = "manifest.json"
 TEMPORARY = ".tmp_"
 # Zip entries carry a timestamp; a fixed one makes a location's file a function of its inputs.

@@ -11,7 +11,7 @@ than ``MAX_DEPTH`` is refused before the text is parsed.
 Location file (an uncompressed .npz, one .npy member per array): ``LOCATION`` lists every
 member in reading order, with its dtypes, its shape in terms of sizes known by then, and its
 values. Sizes:
-    W  ray-map pixels per side     C  reflectors     B  bounces (all three from the manifest)
+    W  ray-map pixels per side     C  charts         B  bounces (all three from the manifest)
     P  planes: (reflector, bounce) pairs, C <= P <= C B
     L  layers (reflector sequences) seen from the location, K  the longest (K <= B)
     T  layer slots of the octree's offsets, max(L, 1)
@@ -33,6 +33,7 @@ from typing import Callable
 
 import numpy as np
 
+from .charts import ray_map_size
 from .errors import CorruptCacheError
 from .grid import MAX_LOCATIONS
 
@@ -136,7 +137,7 @@ MANIFEST = {
     "grid": {"lo": VEC3, "hi": VEC3, "shape": Seq(Int(1, MAX_LOCATIONS), 3, 3)},
     "settings": SETTINGS,
     "box": BOX,
-    "reflectors": Seq({"name": Text(), "digest": Text(HEX64), "triangles": Int(1), "bounds": BOX}, 1, MAX_REFLECTORS),
+    "reflectors": Seq({"name": Text(), "object": Text(), "digest": Text(HEX64), "triangles": Int(1), "bounds": BOX}, 1, MAX_REFLECTORS),
     "locations": Seq(ENTRY, 0, MAX_LOCATIONS),
     "stats": STATS,
 }
@@ -212,9 +213,10 @@ class Member:
     check: Callable | None = None
 
 
-def known_sizes(settings, n_reflectors: int) -> dict[str, int]:
-    """The sizes a location file's shapes start from (W, C, B): the cache's, not the file's."""
-    return {"W": settings.ray_map, "C": n_reflectors, "B": settings.bounces}
+def known_sizes(settings, n_charts: int, n_reflectors: int) -> dict[str, int]:
+    """The sizes a location file's shapes start from (W, C, B): the cache's, not the file's
+    (C counts charts, the engine's reflectors: charts.py)."""
+    return {"W": ray_map_size(settings.ray_map, n_charts, n_reflectors), "C": n_charts, "B": settings.bounces}
 
 
 @dataclass(frozen=True)

@@ -301,7 +301,6 @@ MORPH_PARAMS = UniformStruct("MorphParams", [
     Member("fine_hi", "vec4", "xyz"),
     Member("vertex_count", "int", "vertices of the mesh morphed"),
     Member("bounces", "int", "bounces of the layer: ray maps per corner in the maps texture"),
-    Member("last_reflector", "int", "the layer's last reflector: its own points are no image of it"),
     Member("trivial_distance", "float", "below this path after the last bounce a point is its own image"),
     Member("agree_angle", "float", "corners show the same image within this angle (morph.agreeing)"),
 ])

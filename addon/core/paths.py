@@ -18,7 +18,8 @@ def box_exit(origins: np.ndarray, directions: np.ndarray, lo: np.ndarray, hi: np
     return np.where(inside, far.min(axis=1), 0.0)
 
 
-def trace_location(eye, reflectors, primary: list[Tracer], secondary: Tracer, box, size: int, bounces: int) -> LocationRays:
+def trace_location(eye, reflectors, primary: list[Tracer], secondary: Tracer, box, size: int, bounces: int,
+                   onto: np.ndarray | None = None) -> LocationRays:
     """Shoot each reflector's ray map from ``eye`` and follow the reflections.
 
     ``primary[k]`` holds reflector k alone: a map's rays are kept where they hit their own
@@ -30,6 +31,11 @@ def trace_location(eye, reflectors, primary: list[Tracer], secondary: Tracer, bo
     hides what lies behind it by the renderer's depth test (it is drawn in the reflection as a
     *portal* onto the next bounce's layer), so that what a layer shows does not jump where
     another mirror's outline passes. A hit still starts the next bounce's segment.
+
+    ``onto`` (default: the identity) names the reflector a bounce off reflector k counts as in
+    the layers after the first: the charts of one mirror (charts.py) all count as its first
+    chart there, so that a mirror seen in a mirror is one portal and one layer, not one per
+    pair of charts.
     """
     eye = np.asarray(eye, dtype=np.float64)
     lo, hi = box
@@ -62,7 +68,7 @@ def trace_location(eye, reflectors, primary: list[Tracer], secondary: Tracer, bo
             idx = np.nonzero(nxt.hit & (nxt.t + eps <= exit_t))[0]
             if len(idx) == 0:
                 break
-            code = code[idx] * len(reflectors) + nxt.mesh[idx]
+            code = code[idx] * len(reflectors) + (nxt.mesh[idx] if onto is None else onto[nxt.mesh[idx]])
             pix, incoming = pix[idx], out[idx]
             start, normal, geometric = nxt.point[idx], nxt.normal[idx], nxt.geometric[idx]
     return LocationRays(eye, cameras, planes, layers)

@@ -39,6 +39,10 @@ EDGE_TOLERANCE = 1e-4
 # reflector (no distance after the last bounce); such a solution is no image of it. Share of
 # the scene box diagonal under which the distance counts as none.
 TRIVIAL_SHARE = 1e-3
+# A point is started from its own place in a first-bounce map only within this share of the
+# size of the reflector's (or chart's) hits around them: far points have octree seeds, and a
+# mirror cut into many charts would otherwise solve every point in every chart.
+NEAR_SHARE = 0.1
 
 
 @dataclass
@@ -98,10 +102,27 @@ class LocationProjector:
         # Seed segments component-major, for one gather per candidate: S.xyz, length, R.xyz.
         self.seed_table = np.ascontiguousarray(np.concatenate([f[t] for f in flat], axis=1).T, dtype=np.float32)
         self.seed_pixel = np.stack([(t % (w * w)) // w, t % w], axis=1).astype(np.float32)
+        self._hit_boxes: dict[int, tuple] = {}
 
     @property
     def layers(self) -> list[tuple[int, ...]]:
         return self.rays.layers
+
+    def _near_mirror(self, points, reflector: int) -> np.ndarray:
+        """(n,) bool: points within NEAR_SHARE of the reflector's size of the box around its hits:
+        only those may be their own reflection's neighbours (the last resort of project())."""
+        box = self._hit_boxes.get(reflector)
+        if box is None:
+            plane = self.rays.planes[self.rays.plane_index(reflector, 1)]
+            hits = plane.start[plane.valid].astype(np.float64)
+            if len(hits) == 0:
+                box = (np.full(3, np.inf), np.full(3, -np.inf))
+            else:
+                lo, hi = hits.min(axis=0), hits.max(axis=0)
+                pad = NEAR_SHARE * float(np.linalg.norm(hi - lo))
+                box = (lo - pad, hi + pad)
+            self._hit_boxes[reflector] = box
+        return np.all((points >= box[0]) & (points <= box[1]), axis=1)
 
     def closest_seeds(self, points: np.ndarray, layer: int) -> tuple[np.ndarray, np.ndarray]:
         """Per point, the closest seed segment of ``layer`` in its leaf: (seed ordinal or -1, distance)."""
@@ -138,13 +159,16 @@ class LocationProjector:
                 res.assign(retry, self._solve(P[retry], l, np.full((len(retry), 2), np.nan, np.float32)))
             last = np.nonzero(~res.valid)[0]
             if len(layer) == 1 and len(last):
+                last = last[self._near_mirror(P[last], layer[0])]
+            if len(layer) == 1 and len(last):
                 ci, cj, front = self.rays.cameras[layer[0]].project(P[last])
                 last = last[front]
                 own = np.stack([ci[front], cj[front]], axis=1).astype(np.float32)
                 res.assign(last, self._solve(P[last], l, own))
             if owner is not None:
+                # Any reflector, not only the layer's last: a chart's map sees its neighbours' margins.
                 trivial = trivial_distance(self.octree.lo, self.octree.hi)
-                res.valid &= ~((np.asarray(owner) == layer[-1]) & (res.along < trivial))
+                res.valid &= ~((np.asarray(owner) >= 0) & (res.along < trivial))
             out.append(res.to_projection(layer, self.rays.eye))
         return out
 
@@ -267,8 +291,9 @@ def newton(table: PatchTable, chain: list[int], P, start, eye) -> _Solution:
             du, dv, dt = _solve3(Su + a_t * Ru, Sv + a_t * Rv, R, F)
             big = np.maximum(np.abs(du), np.abs(dv))
             scale = np.minimum(1.0, TRUST_PIXELS / big)
-            # A step into data that is not there (NaN) leaves the point where it was.
-            ok = np.isfinite(scale)
+            # A step into data that is not there (NaN), or off a singular patch (inf), leaves the
+            # point where it was.
+            ok = np.isfinite(du) & np.isfinite(dv) & np.isfinite(dt)
             ci[act] = np.where(ok, a_ci + du * scale, a_ci)
             cj[act] = np.where(ok, a_cj + dv * scale, a_cj)
             t[act] = np.where(ok, a_t + dt * scale, a_t)

@@ -69,7 +69,7 @@ class GpuCell:
                 cell=cell_values(np.zeros((CELL_CORNERS, 3)), cell.weights, np.zeros(3)),
                 camera=camera_values([cache.location(i).rays.cameras[layer[0]] for i in corners]),
                 has_layer=np.array([float(layer in per_location[i]) for i in corners]), box_lo=box_lo, box_hi=box_hi,
-                fine_lo=fine_lo, fine_hi=fine_hi, vertex_count=0, bounces=len(layer), last_reflector=layer[-1],
+                fine_lo=fine_lo, fine_hi=fine_hi, vertex_count=0, bounces=len(layer),
                 trivial_distance=projection.trivial_distance(box_lo, box_hi), agree_angle=0.0)
             self.data[layer] = GpuLayerData(array_texture(np.concatenate(maps)), volume_texture(s), params)
 

@@ -35,7 +35,8 @@ Corner project_at(int c, vec3 x, bool have_previous, vec3 previous, int owner)
   for (int i = 0; i < n && !k.ok; i++) {
     k = newton(c * P.bounces, P.bounces, x, starts[i], P.cell.location[c].xyz);
   }
-  k.ok = k.ok && !(owner == P.last_reflector && k.along < P.trivial_distance);
+  // On any reflector, not only the layer's last: a chart's map also sees its neighbours' margins.
+  k.ok = k.ok && !(owner >= 0 && k.along < P.trivial_distance);
   return k;
 }
 
