@@ -11,7 +11,7 @@ def _one(spacing):
     def views(p, attributes):
         s = np.asarray(spacing(p), float)
         s = np.where(np.isfinite(s), s, np.nan)
-        return (p[:, :2] / s[:, None])[:, None, :], s[:, None]
+        return np.where(np.isfinite(s), 0, -1)[:, None], (p[:, :2] / s[:, None])[:, None, :], s[:, None]
     return views
 
 

@@ -20,6 +20,9 @@ EDGE_PIXELS = 8.0
 BOUNDARY_PIXELS = 1.5
 STRADDLE_PIXELS = 4 * EDGE_PIXELS
 _MAX_ROUNDS = 12
+# Views kept per point (map_views): a point is seen by each probe in its chart's layer, a
+# neighbour's margin or two and a bounce or two; beyond this many the first ones judge.
+MAX_SLOTS = 12
 
 
 @dataclass
@@ -39,37 +42,33 @@ class ReflectedMesh:
 def subdivide(mesh: ReflectedMesh, views, max_edge: float, min_edge: float = 0.0) -> ReflectedMesh:
     """Split edges until each spans at most EDGE_PIXELS rays wherever a mirror shows it.
 
-    ``views(points, attributes)`` says where a few probe eyes see each point in each layer:
-    ray-map pixel coordinates (n, K, 2) and the rays' spacing there (n, K), NaN where that
-    view does not show the point; it is asked again for every new vertex, so refinement follows
-    what the mirrors actually see, and measures an edge in the map itself (a reflection
-    squeezed one way is not refined the other). An edge with one end seen in a view and the
-    other not straddles the edge of that reflection: it is refined to BOUNDARY_PIXELS of the
-    seen end's spacing, so that the band of triangles dropped there stays thin. An edge no view
-    shows is split down to ``max_edge``, so that a big triangle whose corners are all unseen
-    (a floor around a mirror standing on it) still gets vertices where it is seen; no edge
-    shorter than ``min_edge`` is split (at a caustic the rays' spacing goes to zero).
+    ``views(points, attributes)`` says where a few probe eyes see each point in each layer, as
+    up to M *slots* per point: the view's id (n, M; -1: an empty slot), its ray-map pixel
+    coordinates (n, M, 2) and the rays' spacing there (n, M) (map_views). A point is seen in
+    few of the views (a chart's layer and its neighbours' margins), so slots, not a column
+    per view, keep memory flat in the number of charts. It is asked again for every new vertex,
+    so refinement follows what the mirrors actually see, and measures an edge in the map itself
+    (a reflection squeezed one way is not refined the other). An edge with one end seen in a
+    view and the other not straddles the edge of that reflection: it is refined to
+    BOUNDARY_PIXELS of the seen end's spacing, so that the band of triangles dropped there stays
+    thin. An edge no view shows is split down to ``max_edge``, so that a big triangle whose
+    corners are all unseen (a floor around a mirror standing on it) still gets vertices where it
+    is seen; no edge shorter than ``min_edge`` is split (at a caustic the rays' spacing goes to
+    zero).
     """
     P = np.asarray(mesh.positions, np.float64)
     T = np.asarray(mesh.triangles, np.int64)
     labels = np.asarray(mesh.labels, np.int64)
     attrs = {k: np.asarray(v, np.float64) for k, v in mesh.attributes.items()}
-    pixel, spacing = (np.asarray(x, np.float32) for x in views(P, attrs))
+    view, pixel, spacing = _slots(views(P, attrs))
     for _ in range(_MAX_ROUNDS):
         e = T[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 3, 2)
         key = np.minimum(e[..., 0], e[..., 1]) * len(P) + np.maximum(e[..., 0], e[..., 1])
         uniq, inv = np.unique(key.ravel(), return_inverse=True)
         a, b = uniq // len(P), uniq % len(P)
         length = np.linalg.norm(P[a] - P[b], axis=1)
-        seen_a, seen_b = np.isfinite(spacing[a]), np.isfinite(spacing[b])
-        with np.errstate(invalid="ignore"):
-            span = np.linalg.norm(pixel[a] - pixel[b], axis=2)  # (edges, K), NaN unless both seen
-            # Far apart in the map but short for the rays at its ends: a fold, which splitting
-            # does not mend (straddling() drops such triangles).
-            fold = length[:, None] < 0.5 * EDGE_PIXELS * np.fmin(spacing[a], spacing[b])
-            across = (seen_a != seen_b) & (length[:, None] > BOUNDARY_PIXELS * np.where(seen_a, spacing[a], spacing[b]))
-        long = ((np.nan_to_num(span) > EDGE_PIXELS) & ~fold).any(axis=1) | across.any(axis=1)
-        long |= ~(seen_a | seen_b).any(axis=1) & (length > max_edge)
+        long = _long_edges(view[a], pixel[a], spacing[a], view[b], pixel[b], spacing[b], length)
+        long |= ((view[a] < 0).all(axis=1) & (view[b] < 0).all(axis=1)) & (length > max_edge)
         long &= length > min_edge
         if not long.any():
             break
@@ -78,15 +77,43 @@ def subdivide(mesh: ReflectedMesh, views, max_edge: float, min_edge: float = 0.0
         ea, eb = a[long], b[long]
         new = (P[ea] + P[eb]) / 2
         new_attrs = {k: (v[ea] + v[eb]) / 2 for k, v in attrs.items()}
-        new_pixel, new_spacing = views(new, new_attrs)
+        new_view, new_pixel, new_spacing = _slots(views(new, new_attrs), view.shape[1])
         P = np.concatenate([P, new])
         attrs = {k: np.concatenate([v, new_attrs[k]]) for k, v in attrs.items()}
-        pixel = np.concatenate([pixel, np.asarray(new_pixel, np.float32)])
-        spacing = np.concatenate([spacing, np.asarray(new_spacing, np.float32)])
+        view, pixel, spacing = (np.concatenate(x) for x in ((view, new_view), (pixel, new_pixel), (spacing, new_spacing)))
         T, parent = _split(T, mid[inv].reshape(-1, 3))
         labels = labels[parent]
     order = np.argsort(labels, kind="stable")  # each label's triangles contiguous again
     return ReflectedMesh(P, T[order], attrs, labels[order])
+
+
+def _slots(views, width: int | None = None):
+    """A views() answer as (view int64, pixel float32, spacing float32), ``width`` slots wide."""
+    view, pixel, spacing = (np.asarray(views[0], np.int64), np.asarray(views[1], np.float32),
+                            np.asarray(views[2], np.float32))
+    if width is not None and view.shape[1] != width:
+        pad = width - view.shape[1]
+        view = np.pad(view, ((0, 0), (0, pad)), constant_values=-1)
+        pixel = np.pad(pixel, ((0, 0), (0, pad), (0, 0)), constant_values=np.nan)
+        spacing = np.pad(spacing, ((0, 0), (0, pad)), constant_values=np.nan)
+    return view, pixel, spacing
+
+
+def _long_edges(va, pa, sa, vb, pb, sb, length) -> np.ndarray:
+    """(E,) bool: edges to split, from both ends' slots (E, M): over EDGE_PIXELS in a view both
+    ends are seen in (unless a fold), or across the edge of a view one end is seen in."""
+    same = (va[:, :, None] == vb[:, None, :]) & (va >= 0)[:, :, None]  # (E, M, M): slot i of a is slot j of b
+    with np.errstate(invalid="ignore"):
+        span = np.linalg.norm(pa[:, :, None] - pb[:, None, :], axis=3)
+        # Far apart in the map but short for the rays at its ends: a fold, which splitting
+        # does not mend (straddling() drops such triangles).
+        fold = length[:, None, None] < 0.5 * EDGE_PIXELS * np.fmin(sa[:, :, None], sb[:, None, :])
+        long = (same & (span > EDGE_PIXELS) & ~fold).any(axis=(1, 2))
+        only_a = (va >= 0) & ~same.any(axis=2)
+        only_b = (vb >= 0) & ~same.any(axis=1)
+        long |= (only_a & (length[:, None] > BOUNDARY_PIXELS * sa)).any(axis=1)
+        long |= (only_b & (length[:, None] > BOUNDARY_PIXELS * sb)).any(axis=1)
+    return long
 
 
 def _split(T, m):
@@ -123,19 +150,28 @@ def _split(T, m):
     return np.concatenate(out), np.concatenate(parent)
 
 
-def map_views(per_location, layers, n: int) -> tuple[np.ndarray, np.ndarray]:
+def map_views(per_location, layers, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Projections of n points at some locations (one list per location, empty where the
-    location sees no reflector) as subdivide's views: pixel coordinates (n, K, 2) and ray
-    spacing (n, K), K = locations x layers, NaN where unseen (or where the location has no such
-    layer)."""
-    pixel = np.full((n, len(per_location), len(layers), 2), np.nan, np.float32)
-    spacing = np.full((n, len(per_location), len(layers)), np.nan, np.float32)
-    for k, projections in enumerate(per_location):
-        for p in projections:
-            l = layers.index(p.layer)
-            pixel[p.valid, k, l] = p.pixel[p.valid]
-            spacing[p.valid, k, l] = p.footprint[p.valid]
-    return pixel.reshape(n, -1, 2), spacing.reshape(n, -1)
+    location sees no reflector) as subdivide's views: per point the slots of the (location,
+    layer) views that show it, at most MAX_SLOTS (the first ones), as (view id (n, M), pixel
+    coordinates (n, M, 2), ray spacing (n, M))."""
+    seen = [(k * len(layers) + layers.index(p.layer), p) for k, projections in enumerate(per_location)
+            for p in projections if p.valid.any()]
+    count = np.zeros(n, np.int64)
+    for _, p in seen:
+        count += p.valid
+    width = int(min(max(count.max(initial=0), 1), MAX_SLOTS))
+    view = np.full((n, width), -1, np.int64)
+    pixel = np.full((n, width, 2), np.nan, np.float32)
+    spacing = np.full((n, width), np.nan, np.float32)
+    fill = np.zeros(n, np.int64)
+    for v, p in seen:
+        rows = np.nonzero(p.valid & (fill < width))[0]
+        view[rows, fill[rows]] = v
+        pixel[rows, fill[rows]] = p.pixel[rows]
+        spacing[rows, fill[rows]] = p.footprint[rows]
+        fill[rows] += 1
+    return view, pixel, spacing
 
 
 def straddling(triangles: np.ndarray, pixel: np.ndarray | None, max_pixels: float = STRADDLE_PIXELS) -> np.ndarray:
