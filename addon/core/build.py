@@ -138,13 +138,14 @@ class _Scene:
         self.primary = [Tracer([m]) for m in self.reflectors]
         self.secondary = Tracer([c.core for c in pieces])
         self.onto = charts.portal_ids(pieces)
+        self.own = [len(c.own) for c in pieces]
 
     def build_location(self, eye) -> tuple[dict[str, np.ndarray], dict, float]:
         """Arrays and stats of one location (a pure function of the inputs) and seconds taken."""
         t0 = time.perf_counter()
         s = self.settings
         rays = trace_location(eye, self.reflectors, self.primary, self.secondary, self.box, self.ray_map, s.bounces,
-                              self.onto)
+                              self.onto, self.own)
         octree = RayOctree.build(rays, self.box, s.seed_stride, s.octree_depth, s.max_extra_depth, s.max_leaf_rays)
         seconds = time.perf_counter() - t0
         arrays = {**rays.to_arrays(), **octree.to_arrays()}

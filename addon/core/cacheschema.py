@@ -186,7 +186,7 @@ def _bad(where, problem):
 
 # -- location files --------------------------------------------------------------------------
 
-F4, F8, I2, I4, I8, U2, U4 = (np.dtype(t) for t in ("<f4", "<f8", "<i2", "<i4", "<i8", "<u2", "<u4"))
+F4, F8, I2, I4, I8, U1, U2, U4 = (np.dtype(t) for t in ("<f4", "<f8", "<i2", "<i4", "<i8", "|u1", "<u2", "<u4"))
 # The .npy header of a member is at most this long (numpy pads it to 64 bytes; ours are ~128).
 MAX_HEADER = 4096
 # The meta record: a JSON text of a few hundred characters (stored as UCS-4).
@@ -353,6 +353,11 @@ def _t0(a, loc, member, plane):
         loc.bad(member, f"disagrees with the layers on whether reflector {k} is seen")
 
 
+def _margin(a, loc, member, plane):
+    if (a > 1).any() or (a.astype(bool) & ~loc.valid[plane]).any():
+        loc.bad(member, "marks texels other than rays (0 or 1, 1 only where the plane has a ray)")
+
+
 def _plane_layer(a, loc, member, plane):
     k, b = loc.keys[plane]
     ids = np.unique(a)
@@ -430,6 +435,7 @@ LOCATION = (
     Member("plane_keys", (I4,), ("P", 2), most={"P": lambda s: s["C"] * s["B"]}, check=_plane_keys),
     Member("layers", (I4,), ("L", "K"), most={"L": lambda s: s["Lmax"], "K": lambda s: s["B"]}, check=_layers),
     Member("p{i}_t0", (F4,), ("W", "W"), planes="first", finite="nan", check=_t0),
+    Member("p{i}_margin", (U1,), ("W", "W"), planes="first", check=_margin),
     Member("p{i}_layer", (I2,), ("W", "W"), planes="later", check=_plane_layer),
     Member("p{i}_start", (F4,), ("W", "W", 3), planes="later", finite="valid"),
     Member("p{i}_dir", (F4,), ("W", "W", 3), planes="all", finite="valid"),

@@ -2,7 +2,9 @@
 
 A *plane* holds bounce b of reflector k's ray map: per pixel the segment start, its unit
 direction and length, and its *layer* (local id of the sequence of reflectors the path
-bounced on). Invalid pixels have NaN starts and layer -1.
+bounced on). Invalid pixels have NaN starts and layer -1. A first-bounce plane also marks the
+pixels whose ray hits the reflector's *margin*: a chart's neighbours, traced so that geometry
+across a seam is whole (charts.py); its own images are the others.
 """
 
 from __future__ import annotations
@@ -24,15 +26,22 @@ class Plane:
     length: np.ndarray  # (W, W) float32
     layer: np.ndarray  # (W, W) int16 local layer id, -1 invalid
     path_before: np.ndarray | None = None  # (W, W) float32, path length from the eye to start
+    margin: np.ndarray | None = None  # (W, W) bool, first bounce only: the ray hits the margin
 
     @classmethod
-    def from_rays(cls, k, b, size, pix, start, direction, length, layer) -> "Plane":
+    def from_rays(cls, k, b, size, pix, start, direction, length, layer, margin=None) -> "Plane":
         s = np.full((size * size, 3), np.nan, np.float32)
         d = np.zeros((size * size, 3), np.float32)
         n = np.zeros(size * size, np.float32)
         lay = np.full(size * size, -1, np.int16)
         s[pix], d[pix], n[pix], lay[pix] = start, direction, length, layer
-        return cls(k, b, s.reshape(size, size, 3), d.reshape(size, size, 3), n.reshape(size, size), lay.reshape(size, size))
+        m = None
+        if margin is not None:
+            m = np.zeros(size * size, bool)
+            m[pix] = margin
+            m = m.reshape(size, size)
+        return cls(k, b, s.reshape(size, size, 3), d.reshape(size, size, 3), n.reshape(size, size), lay.reshape(size, size),
+                   margin=m)
 
     @property
     def valid(self) -> np.ndarray:
@@ -88,6 +97,7 @@ class LocationRays:
         for i, p in enumerate(self.planes):
             if p.bounce == 1:
                 out[f"p{i}_t0"] = np.where(p.valid, p.path_before, np.nan).astype(np.float32)
+                out[f"p{i}_margin"] = (p.margin & p.valid).astype(np.uint8)
             else:
                 out[f"p{i}_start"] = p.start
                 out[f"p{i}_layer"] = p.layer
@@ -108,11 +118,13 @@ class LocationRays:
                     start = first_hits(eye, cameras[k], t0)
                     own = layers.index((k,)) if (k,) in layers else -1  # none: the map saw no reflector (edge-on)
                     layer = np.where(np.isfinite(t0), own, -1).astype(np.int16)
+                    margin = np.asarray(a[f"p{i}_margin"]).astype(bool)
                 else:
                     start = np.asarray(a[f"p{i}_start"], np.float32)
                     layer = np.asarray(a[f"p{i}_layer"], np.int16)
+                    margin = None
                 planes.append(Plane(k, b, start, np.asarray(a[f"p{i}_dir"], np.float32),
-                                    np.asarray(a[f"p{i}_length"], np.float32), layer))
+                                    np.asarray(a[f"p{i}_length"], np.float32), layer, margin=margin))
         except (KeyError, ValueError, IndexError, TypeError) as e:
             raise CorruptCacheError(f"{name}: ray data is incomplete or inconsistent ({e})") from e
         return cls(eye, cameras, planes, layers)

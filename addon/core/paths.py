@@ -19,7 +19,7 @@ def box_exit(origins: np.ndarray, directions: np.ndarray, lo: np.ndarray, hi: np
 
 
 def trace_location(eye, reflectors, primary: list[Tracer], secondary: Tracer, box, size: int, bounces: int,
-                   onto: np.ndarray | None = None) -> LocationRays:
+                   onto: np.ndarray | None = None, own: list[int] | None = None) -> LocationRays:
     """Shoot each reflector's ray map from ``eye`` and follow the reflections.
 
     ``primary[k]`` holds reflector k alone: a map's rays are kept where they hit their own
@@ -35,7 +35,8 @@ def trace_location(eye, reflectors, primary: list[Tracer], secondary: Tracer, bo
     ``onto`` (default: the identity) names the reflector a bounce off reflector k counts as in
     the layers after the first: the charts of one mirror (charts.py) all count as its first
     chart there, so that a mirror seen in a mirror is one portal and one layer, not one per
-    pair of charts.
+    pair of charts. ``own[k]`` (default: all) counts reflector k's leading triangles that are
+    its own: a first hit on a later one is on its margin (location.Plane.margin).
     """
     eye = np.asarray(eye, dtype=np.float64)
     lo, hi = box
@@ -54,13 +55,14 @@ def trace_location(eye, reflectors, primary: list[Tracer], secondary: Tracer, bo
         start = first_hits(eye, cam, t0).reshape(-1, 3)[pix].astype(np.float64)
         incoming = d[pix]
         normal, geometric = hits.normal[pix], hits.geometric[pix]
+        margin = np.zeros(len(pix), bool) if own is None else hits.triangle[pix] >= own[k]
         code = np.full(len(pix), k, dtype=np.int64)  # reflector sequence as a base-n number
         for b in range(1, bounces + 1):
             out = incoming - 2 * np.einsum("nd,nd->n", incoming, normal)[:, None] * normal
             out /= np.linalg.norm(out, axis=1, keepdims=True)
             exit_t = box_exit(start, out, lo, hi)
             layer_ids = _layer_ids(code, b, len(reflectors), layers)
-            planes.append(Plane.from_rays(k, b, size, pix, start, out, exit_t, layer_ids))
+            planes.append(Plane.from_rays(k, b, size, pix, start, out, exit_t, layer_ids, margin if b == 1 else None))
             if b == bounces:
                 break
             side = np.sign(np.einsum("nd,nd->n", out, geometric))[:, None]

@@ -77,6 +77,9 @@ class _Solution:
         return cls(np.zeros(n, bool), np.full((n, 2), np.nan), np.full((n, 3), np.nan), np.full(n, np.nan),
                    np.zeros((n, 3, 3)), np.zeros((n, 3)), np.full(n, np.nan), np.full(n, np.nan))
 
+    def take(self, idx) -> "_Solution":
+        return _Solution(**{f.name: getattr(self, f.name)[idx] for f in fields(self)})
+
     def assign(self, idx, other: "_Solution"):
         for f in fields(self):
             getattr(self, f.name)[idx] = getattr(other, f.name)
@@ -103,6 +106,14 @@ class LocationProjector:
         self.seed_table = np.ascontiguousarray(np.concatenate([f[t] for f in flat], axis=1).T, dtype=np.float32)
         self.seed_pixel = np.stack([(t % (w * w)) // w, t % w], axis=1).astype(np.float32)
         self._hit_boxes: dict[int, tuple] = {}
+        # Per reflector, the first bounce's margin (charts.py); a seed of a later bounce is on it
+        # where its pixel's first bounce is.
+        self.margin = {p.reflector: p.margin for p in rays.planes if p.bounce == 1 and p.margin is not None and p.margin.any()}
+        on = np.zeros(len(rays.planes) * w * w, bool)
+        for i, p in enumerate(rays.planes):
+            if p.reflector in self.margin:
+                on[i * w * w:(i + 1) * w * w] = self.margin[p.reflector].ravel()
+        self.seed_margin = on[t]
 
     @property
     def layers(self) -> list[tuple[int, ...]]:
@@ -124,10 +135,15 @@ class LocationProjector:
             self._hit_boxes[reflector] = box
         return np.all((points >= box[0]) & (points <= box[1]), axis=1)
 
-    def closest_seeds(self, points: np.ndarray, layer: int) -> tuple[np.ndarray, np.ndarray]:
-        """Per point, the closest seed segment of ``layer`` in its leaf: (seed ordinal or -1, distance)."""
-        leaves = self.octree.locate(points)
+    def closest_seeds(self, points: np.ndarray, layer: int, own: bool = False, leaves=None) -> tuple[np.ndarray, np.ndarray]:
+        """Per point, the closest seed segment of ``layer`` in its leaf (``own``: of those off
+        the margin; ``leaves``: the points' octree leaves, when known): (seed ordinal or -1,
+        distance)."""
+        leaves = self.octree.locate(points) if leaves is None else leaves
         owner, seed = self.octree.candidates(leaves, layer)
+        if own:
+            keep = ~self.seed_margin[seed]
+            owner, seed = owner[keep], seed[keep]
         rows = np.take(self.seed_table, seed, axis=1)
         w = np.take(np.ascontiguousarray(np.asarray(points).T, dtype=np.float32), owner, axis=1) - rows[0:3]
         t = np.minimum(np.maximum(_dot(w, rows[4:7]), 0.0), rows[3])
@@ -148,23 +164,26 @@ class LocationProjector:
         is not kept (the renderer draws reflectors in reflections, as portals).
         """
         P = np.asarray(points, np.float64)
+        leaves = self.octree.locate(P)  # once for every layer
         out = []
         for l, layer in enumerate(self.layers):
             start = np.full((len(P), 2), np.nan, np.float32)
             if guesses is not None and layer in guesses:
                 start[:] = guesses[layer]
-            res = self._solve(P, l, start)
+            res = self._solve(P, l, start, leaves=leaves)
             retry = np.nonzero(~res.valid & np.isfinite(start[:, 0]))[0]
             if len(retry):
-                res.assign(retry, self._solve(P[retry], l, np.full((len(retry), 2), np.nan, np.float32)))
+                res.assign(retry, self._solve(P[retry], l, np.full((len(retry), 2), np.nan, np.float32),
+                                              leaves=leaves[retry]))
             last = np.nonzero(~res.valid)[0]
             if len(layer) == 1 and len(last):
                 last = last[self._near_mirror(P[last], layer[0])]
             if len(layer) == 1 and len(last):
                 ci, cj, front = self.rays.cameras[layer[0]].project(P[last])
                 last = last[front]
-                own = np.stack([ci[front], cj[front]], axis=1).astype(np.float32)
-                res.assign(last, self._solve(P[last], l, own))
+                here = np.stack([ci[front], cj[front]], axis=1).astype(np.float32)
+                res.assign(last, self._solve(P[last], l, here))
+            res = self._own_images(P, l, res, leaves)
             if owner is not None:
                 # Any reflector, not only the layer's last: a chart's map sees its neighbours' margins.
                 trivial = trivial_distance(self.octree.lo, self.octree.hi)
@@ -172,10 +191,34 @@ class LocationProjector:
             out.append(res.to_projection(layer, self.rays.eye))
         return out
 
-    def _solve(self, P, l, start) -> _Solution:
+    def _own_images(self, P, l, res: _Solution, leaves) -> _Solution:
+        """Answers on a chart's margin replaced by the chart's own image where it has one.
+
+        Across a seam at a fold (a bump's rim on a wavy sheet) a point has an image on each
+        side, close together: the chart's and its neighbour's. Newton may find either; the
+        neighbour's is drawn by the neighbour, so here the own one is looked for from the
+        closest seed off the margin."""
+        k = self.layers[l][0]
+        if k not in self.margin:
+            return res
+        marg = np.nonzero(res.valid & self._on_margin(res.pixel, k))[0]
+        if len(marg) == 0:
+            return res
+        again = self._solve(P[marg], l, np.full((len(marg), 2), np.nan, np.float32), own=True, leaves=leaves[marg])
+        better = again.valid & ~self._on_margin(again.pixel, k)
+        res.assign(marg[better], again.take(better))
+        return res
+
+    def _on_margin(self, pixel, reflector: int) -> np.ndarray:
+        """(n,) bool: continuous ray-map coordinates whose nearest texel is on the margin."""
+        margin = self.margin[reflector]
+        ij = np.clip(np.rint(np.nan_to_num(pixel)).astype(np.int64), 0, margin.shape[0] - 1)
+        return margin[ij[:, 0], ij[:, 1]]
+
+    def _solve(self, P, l, start, own: bool = False, leaves=None) -> _Solution:
         need = np.nonzero(np.isnan(start[:, 0]))[0]
         if len(need):
-            seed, _ = self.closest_seeds(P[need], l)
+            seed, _ = self.closest_seeds(P[need], l, own, None if leaves is None else leaves[need])
             start = start.copy()
             start[need[seed >= 0]] = self.seed_pixel[seed[seed >= 0]]
         sol = _Solution.empty(len(P))

@@ -21,6 +21,7 @@ class Hits:
     point: np.ndarray  # (N, 3) float64 hit point (NaN on a miss)
     normal: np.ndarray  # (N, 3) interpolated unit shading normal
     geometric: np.ndarray  # (N, 3) unit geometric normal
+    triangle: np.ndarray  # (N,) triangle index in its mesh (0 on a miss)
 
     @property
     def hit(self) -> np.ndarray:
@@ -83,4 +84,4 @@ class Tracer:
             normal[sel] = nrm / np.linalg.norm(nrm, axis=1, keepdims=True)
             g = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
             geometric[sel] = g / np.linalg.norm(g, axis=1, keepdims=True)
-        return Hits(t, mesh, point, normal, geometric)
+        return Hits(t, mesh, point, normal, geometric, prim)
