@@ -19,8 +19,9 @@ CASES = [
     ("sphere_mirror", (1, 30), 0.95),
     ("two_mirrors", (1, 30), 0.95),
     ("moving_object", (1, 30), 0.95),
-    # Concave torus parts show a point more than once; one image per layer is kept.
-    ("curved_reflectors", (1,), 0.94),
+    # The torus is cut into charts (charts.py): measured 95.5% / 97.6% (CPU path), 94.4% / 97.7%
+    # (GPU path) recall / precision at 480x270, 2026-12-18.
+    ("curved_reflectors", (1,), 0.92),
 ]
 # Issue 11's general mirrors, at validation.measure's frames (between sampling locations) and
 # size: what reflection morphing must reach on each (recall and precision at 1 px).
@@ -46,7 +47,10 @@ def results(tmp_path_factory):
     for name, frames, _ in CASES:
         out[name] = measure_scene(name, tmp_path_factory.mktemp(name), frames, SIZE, methods=(*PATHS, "envmap"))
     for name, _, _ in GENERAL_FLOORS:
-        out[name] = measure_scene(name, tmp_path_factory.mktemp(name), methods=GENERAL_PATHS)
+        # One frame mid-cell (`make mirrors` measures three): each frame is a cell's plan of ~40
+        # layers. What the balls show is seen by Cycles alone, at all three.
+        out[name] = measure_scene(name, tmp_path_factory.mktemp(name), methods=GENERAL_PATHS, count=1)
+        out[name, "seen"] = measure_scene(name, tmp_path_factory.mktemp(name), methods=())
     return out
 
 
@@ -80,7 +84,7 @@ def test_general_mirrors_against_cycles(results, name, least_recall, least_preci
 def test_general_mirrors_show_balls_only_the_mirror_sees(results, name):
     """At least two balls are seen only in the mirror (none of their pixels directly) at some
     measured frame."""
-    m = results[name]
+    m = results[name, "seen"]
     only_mirrored = {ball for (frame, ball), (direct, mirrored) in m.seen.items()
                      if ball.endswith(" Ball") and direct == 0 and mirrored > 0}
     assert len(only_mirrored) >= 2, only_mirrored

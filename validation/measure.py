@@ -83,7 +83,7 @@ def measure_scene(name: str, folder: Path, frames=None, size=SIZE, methods=("CPU
     start = time.perf_counter()
     paths = sorted({"CPU" if m == "envmap" else m for m in methods})
     views = {path: ReflectionView(context, cache, path=path) for path in paths}
-    out.view_seconds = (time.perf_counter() - start) / len(views)
+    out.view_seconds = (time.perf_counter() - start) / max(len(views), 1)  # none: Cycles alone
     for path, view in views.items():
         if view.path != path:
             raise RuntimeError(f"{name}: the {path} path is not available here (got {view.path})")

@@ -30,8 +30,8 @@ Corner newton(int first, int bounces, vec3 x, vec2 uv, vec3 eye)
   for (int it = 0; it < ITERATIONS; it++) {
     pt = patch_at(map, uv);
     vec3 d = solve3(pt.Su + t * pt.Ru, pt.Sv + t * pt.Rv, pt.R, x - pt.S - t * pt.R);
-    if (isnan(d.x) || isnan(d.y)) {
-      break;  /* a step into data that is not there leaves the point where it was */
+    if (any(isnan(d)) || any(isinf(d))) {
+      break;  /* a step into data that is not there, or off a singular patch, leaves the point where it was */
     }
     float big = max(abs(d.x), abs(d.y));
     float scale = min(1.0, TRUST_PIXELS / big);
