@@ -191,8 +191,8 @@ class StaticPoints:
         self._lock = threading.Lock()
 
     def at(self, index: int) -> list[Projection]:
-        """Projections at one location, computed on first use (or waited for, when the
-        background is already computing them)."""
+        """Compact projections at one location (Projection.dense() expands one), computed on
+        first use (or waited for, when the background is already computing them)."""
         index = int(index)
         with self._lock:
             hit = self._done.get(index)
@@ -233,6 +233,7 @@ class StaticPoints:
             projections = _in_parallel(chunk, everything) if parallel else chunk(everything)
             with self._lock:
                 morph.remember(self._known, projections)
+                projections = [p.compact() for p in projections]  # a layer shows a few of the points
                 self._done[index] = projections
                 while len(self._done) > self.capacity:
                     self._done.popitem(last=False)
@@ -242,11 +243,11 @@ class StaticPoints:
                 self._pending.pop(index, None)
 
     def corners(self, eye) -> list[tuple[float, int, list[Projection]]]:
-        """(weight, location index, projections) of the eye's cell corners."""
-        return [(w, i, self.at(i)) for i, w in _corners(self.cache.locate(eye))]
+        """(weight, location index, dense projections) of the eye's cell corners."""
+        return [(w, i, [p.dense() for p in self.at(i)]) for i, w in _corners(self.cache.locate(eye))]
 
     def morph(self, eye, min_weight: float = morph.MIN_WEIGHT) -> list[Projection]:
-        per_corner = [(w, self.cache.location(i).rays, p) for w, i, p in self.corners(eye)]
+        per_corner = [(w, self.cache.location(i).rays, self.at(i)) for i, w in _corners(self.cache.locate(eye))]
         return morph.combine(per_corner, eye, min_weight)
 
 

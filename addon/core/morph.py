@@ -78,7 +78,7 @@ def combine(per_corner: list[tuple[float, LocationRays, list[Projection]]], eye,
     heaviest = per_corner[0][1]
     out = []
     for layer in layers:
-        corners = [(w, rays.eye, p) for w, rays, ps in per_corner for p in ps if p.layer == layer]
+        corners = [(w, rays.eye, p.dense()) for w, rays, ps in per_corner for p in ps if p.layer == layer]
         # Values where a corner does not see the point are NaN or meaningless: masked by ``valid``.
         step = np.stack([np.zeros_like(p.reflection_point) if p.eye_jacobian is None else
                          np.einsum("nij,j->ni", p.eye_jacobian, eye - e) for _, e, p in corners])

@@ -47,7 +47,12 @@ NEAR_SHARE = 0.1
 
 @dataclass
 class Projection:
-    """One layer's answers for N points seen from one eye (a sampling location, or morphed)."""
+    """One layer's answers for N points seen from one eye (a sampling location, or morphed).
+
+    *Compact* when ``index`` is set: the arrays hold only the rows ``index`` of ``size`` points
+    (the valid ones). A mirror cut into charts has dozens of layers, each showing a few of the
+    points: kept projections are compact, and expanded (dense()) one layer at a time.
+    """
 
     layer: tuple[int, ...]
     valid: np.ndarray  # (N,) bool
@@ -59,6 +64,35 @@ class Projection:
     path_gradient: np.ndarray | None = None  # (N, 3) d (depth - |reflection_point - eye|) / d eye
     footprint: np.ndarray | None = None  # (N,) distance between neighbouring rays at the point
     along: np.ndarray | None = None  # (N,) distance from the last bounce to the point
+    index: np.ndarray | None = None  # compact: the rows held, of ``size``
+    size: int | None = None
+
+    def _arrays(self):
+        return [f.name for f in fields(self) if f.name not in ("layer", "index", "size") and getattr(self, f.name) is not None]
+
+    def take(self, rows) -> "Projection":
+        """The dense projection of the points ``rows`` only."""
+        return Projection(self.layer, **{k: getattr(self, k)[rows] for k in self._arrays()})
+
+    def compact(self) -> "Projection":
+        """The valid rows only (a compact projection)."""
+        if self.index is not None:
+            return self
+        rows = np.nonzero(self.valid)[0]
+        return Projection(self.layer, **{k: getattr(self, k)[rows] for k in self._arrays()}, index=rows, size=len(self.valid))
+
+    def dense(self) -> "Projection":
+        """All ``size`` rows again (invalid ones NaN, or zero for the derivatives)."""
+        if self.index is None:
+            return self
+        out = {}
+        for k in self._arrays():
+            a = getattr(self, k)
+            fill = False if a.dtype == bool else 0.0 if k in ("eye_jacobian", "path_gradient") else np.nan
+            full = np.full((self.size,) + a.shape[1:], fill, a.dtype)
+            full[self.index] = a
+            out[k] = full
+        return Projection(self.layer, **out)
 
 
 @dataclass

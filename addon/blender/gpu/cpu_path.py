@@ -63,16 +63,20 @@ class CpuScene:
         self.static = static
         self.moving = moving
         self.points = cache.static(static.mesh.positions, static.vertex_owner())
-        m = static.mesh
-        fmt = gpu.types.GPUVertFormat()
+        self._format = gpu.types.GPUVertFormat()
         for name, width in (("pos", 3), ("nor", 3), ("uv", 2)):
-            fmt.attr_add(id=name, comp_type="F32", len=width, fetch_mode="FLOAT")
-        self._vbo = gpu.types.GPUVertBuf(fmt, len(m.positions))
-        for name, values in (("pos", m.positions), ("nor", m.attributes["normal"]), ("uv", m.attributes["uv"])):
-            self._vbo.attr_fill(name, np.asarray(values, np.float32))
+            self._format.attr_add(id=name, comp_type="F32", len=width, fetch_mode="FLOAT")
         self._planned: OrderedDict[tuple, Future] = OrderedDict()  # cells ahead of an eye -> future of _plan
         self._cells = weakref.WeakValueDictionary()  # cell -> CpuCell, while a viewport draws it
         self.cells_prepared = 0  # cells made ready to draw (each a cell change's cost)
+
+    def _vertices(self, used: np.ndarray):
+        """A vertex buffer of the static vertices ``used`` (a layer's), in that order."""
+        m = self.static.mesh
+        vbo = gpu.types.GPUVertBuf(self._format, len(used))
+        for name, values in (("pos", m.positions), ("nor", m.attributes["normal"]), ("uv", m.attributes["uv"])):
+            vbo.attr_fill(name, np.asarray(values[used], np.float32))
+        return vbo
 
     def path(self) -> "CpuPath":
         return CpuPath(self)
@@ -110,15 +114,18 @@ class CpuScene:
             plan = self._plan(cell.corners)
         T = self.static.mesh.triangles
         layers = []
-        for layer, texels, keep in plan:
+        for layer, texels, keep, used in plan:
             params = gpu.types.GPUUniformBuf(gpu.types.Buffer("FLOAT", BLEND_PARAMS.floats,
                                                               np.zeros(BLEND_PARAMS.floats, np.float32)))
+            vbo = self._vertices(used)  # row k of the corners texture is the layer's vertex k
+            remap = np.full(len(self.static.mesh.positions), -1, np.int64)
+            remap[used] = np.arange(len(used))
             batches = []
             for g, sl in self.static.group_slices():
-                tris = T[sl][keep[sl]]
+                tris = remap[T[sl][keep[sl]]]
                 if len(tris):
                     ibo = gpu.types.GPUIndexBuf(type="TRIS", seq=tris.astype(np.int32))
-                    batches.append((gpu.types.GPUBatch(type="TRIS", buf=self._vbo, elem=ibo), self.static.surfaces[g]))
+                    batches.append((gpu.types.GPUBatch(type="TRIS", buf=vbo, elem=ibo), self.static.surfaces[g]))
             layers.append((layer, row_texture(texels), params, batches))
         return CpuCell(cell.cell, layers)
 
@@ -138,14 +145,17 @@ class CpuScene:
             seen = np.zeros(len(self.static.mesh.positions), bool)
             torn = straddling(T, centre[layer].pixel) if layer in centre else np.zeros(len(T), bool)
             for index in corners.tolist():
-                p = next((q for q in by_index[index] if q.layer == layer), None)
+                p = next((q.dense() for q in by_index[index] if q.layer == layer), None)
                 per_corner.append((locations[index], p))
                 if p is not None:
                     seen |= p.valid
                     torn |= straddling(T, np.where(p.valid[:, None], p.pixel, np.nan))
             keep = seen[T].all(axis=1) & ~torn
             if keep.any():
-                plan.append((layer, corner_projections(per_corner), keep))
+                # The layer's own vertices only: a chart shows a few of the scene's.
+                used = np.unique(T[keep])
+                plan.append((layer, corner_projections([(e, None if p is None else p.take(used)) for e, p in per_corner]),
+                             keep, used))
         return plan
 
 
