@@ -39,6 +39,10 @@ def world_colour(scene) -> tuple:
 
 # Refinement stops at this share of the scene box diagonal: footprints vanish at caustics.
 MIN_EDGE_SHARE = 5e-4
+# Refinement projects every new vertex at each probe in every layer: with more layers than this
+# (a mirror cut into many charts) the probes are the grid's middle and two opposite corners,
+# not the middle and all eight.
+MANY_LAYERS = 8
 
 
 def refined(cache, mesh: ReflectedMesh) -> ReflectedMesh:
@@ -48,9 +52,9 @@ def refined(cache, mesh: ReflectedMesh) -> ReflectedMesh:
         return mesh
     g = cache.grid
     n = np.asarray(g.shape) - 1
-    probes = sorted({int(g.index(n // 2))} | {int(g.index(n * np.array(c))) for c in np.ndindex(2, 2, 2)})
-
     layers = cache.layers
+    corners = [(0, 0, 0), (1, 1, 1)] if len(layers) > MANY_LAYERS else list(np.ndindex(2, 2, 2))
+    probes = sorted({int(g.index(n // 2))} | {int(g.index(n * np.array(c))) for c in corners})
 
     def views(points, attributes):
         owner = np.rint(attributes["owner"][:, 0]).astype(np.int64)  # a mirror's own points are no reflection of it
