@@ -3,8 +3,8 @@ sampling location costs and how well the mirror is shown at one frame between lo
 validation.measure's size): charts per location, rays per location (ray-map texels holding a
 ray, over all planes), MB per location, build seconds per location (one core), recall and
 precision at 1 px against Cycles. A chart is a part of the mirror on which a point has one
-image; until the method labels them, the column counts the location's ray layers (one per
-reflector sequence)."""
+image (charts.py); the column counts those a location's ray maps see (its first-bounce
+layers)."""
 
 from __future__ import annotations
 
@@ -17,8 +17,8 @@ from validation.measure import GENERAL_SCENES, SIZE, measure_scene
 
 
 def _charts(entry: dict) -> int:
-    """Charts of one location, from its manifest entry: its layers, for now."""
-    return len(entry["layers"])
+    """Charts one location sees, from its manifest entry: its first-bounce layers."""
+    return sum(len(layer) == 1 for layer in entry["layers"])
 
 
 def _rays(cache) -> float:

@@ -26,15 +26,15 @@ CASES = [
 # Issue 11's general mirrors, at validation.measure's frames (between sampling locations) and
 # size: what reflection morphing must reach on each (recall and precision at 1 px).
 GENERAL_TARGET = 0.97
-# With charts (charts.py), CPU path, 320x180, 2026-12-18: wavy sheet 51.0% / 62.6% (was 13.5% / 38.6%).
-# The bowl, vase and knot were not measured with charts before this stop: their floors are
-# provisional, far under the last method's (bowl 34.4% / 41.5%, vase 71.4% / 93.6%, knot 28.1% /
-# 74.7%), until `make mirrors` gives figures to hold. (scene, recall, precision).
+# With charts (charts.py), CPU path, one frame mid-cell at validation.measure's size, 2026-12-18
+# (before charts: bowl 34.4% / 41.5%, wavy sheet 13.5% / 38.6%, vase 71.4% / 93.6%, knot 28.1% /
+# 74.7%): bowl 73.3% / 73.7%, wavy sheet 53.3% / 79.2%, vase 74.1% / 92.3%, knot 58.4% / 81.0%,
+# asserted ~7 points below: (scene, recall, precision).
 GENERAL_FLOORS = [
-    ("bowl", 0.20, 0.30),
-    ("wavy_sheet", 0.45, 0.55),
-    ("vase", 0.40, 0.50),
-    ("knot", 0.20, 0.40),
+    ("bowl", 0.66, 0.66),
+    ("wavy_sheet", 0.46, 0.72),
+    ("vase", 0.66, 0.84),
+    ("knot", 0.50, 0.72),
 ]
 
 
