@@ -19,8 +19,8 @@ CASES = [
     ("sphere_mirror", (1, 30), 0.95),
     ("two_mirrors", (1, 30), 0.95),
     ("moving_object", (1, 30), 0.95),
-    # The torus is cut into charts (charts.py): measured 95.5% / 97.6% (CPU path), 94.4% / 97.7%
-    # (GPU path) recall / precision at 480x270, 2026-12-18.
+    # The torus is cut into 18 charts (charts.py): measured 95.6% / 98.2% (CPU path), 94.8% / 98.2%
+    # (GPU path) recall / precision, 2026-12-18.
     ("curved_reflectors", (1,), 0.92),
 ]
 # Issue 11's general mirrors, at validation.measure's frames (between sampling locations) and
