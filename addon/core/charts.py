@@ -152,7 +152,10 @@ def pieces_of(mesh: Mesh) -> list[np.ndarray]:
 def _curvature_sign(mesh: Mesh) -> np.ndarray:
     """(T,) -1, 0 or 1: the sign of the Gaussian curvature at each triangle (0: flat), from
     the change of its corner normals across it (the shape operator's determinant), averaged
-    over the triangles around each corner so that round-off does not speckle it."""
+    over the triangles around each corner so that round-off does not speckle it:
+        K = det[dN . a, dN . b] / det[dP . a, dP . b]
+    with dP, dN the edge vectors of positions and normals from corner 0 and (a, b) an
+    orthonormal basis of the face's plane."""
     v = mesh.vertices[mesh.triangles]
     n = mesh.corner_normals.astype(np.float64)
     e1, e2 = v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]
@@ -161,7 +164,7 @@ def _curvature_sign(mesh: Mesh) -> np.ndarray:
     a = e1 / np.linalg.norm(e1, axis=1, keepdims=True)
     b = np.cross(f / area[:, None], a)
     d1, d2 = n[:, 1] - n[:, 0], n[:, 2] - n[:, 0]
-    dot = lambda x, y: np.einsum("ij,ij->i", x, y)  # noqa: E731
+    dot = _rowdot
     det_p = dot(e1, a) * dot(e2, b) - dot(e2, a) * dot(e1, b)
     det_n = dot(d1, a) * dot(d2, b) - dot(d2, a) * dot(d1, b)
     k = det_n / det_p
@@ -173,6 +176,10 @@ def _curvature_sign(mesh: Mesh) -> np.ndarray:
     k = (sums / np.maximum(weights, 1e-300))[mesh.triangles].mean(axis=1)
     size = float(np.ptp(mesh.vertices, axis=0).max())
     return np.where(np.abs(k) * size * size < FLAT, 0, np.sign(k)).astype(np.int64)
+
+
+def _rowdot(x, y):
+    return np.einsum("ij,ij->i", x, y)
 
 
 def _absorb_small(parts: list[np.ndarray], pairs: np.ndarray, n: int) -> list[np.ndarray]:
