@@ -93,3 +93,22 @@ def test_edges_across_the_edge_of_a_reflection_are_refined():
     length = np.linalg.norm(a - b, axis=1)
     assert across.sum() > 20 and length[across].max() <= BOUNDARY_PIXELS * 0.1 + 1e-9
     assert length[(a[:, 0] > 0.5) & (b[:, 0] > 0.5)].max() > 1.0  # unseen: only max_edge
+
+
+def test_new_vertices_seen_in_more_views_than_the_old():
+    """The corners are seen in one view, the middle of the triangle in two (another chart's
+    layer): the slots widen for the new vertices and both views refine there."""
+    P = np.array([[-10, -10, 0], [10, -10, 0], [0, 12, 0.0]])
+
+    def views(p, attributes):
+        two = np.linalg.norm(p, axis=1) < 6.0
+        view = np.stack([np.zeros(len(p), np.int64), np.where(two, 1, -1)], axis=1)
+        pixel = np.repeat(p[:, None, :2] / 0.5, 2, axis=1)
+        spacing = np.where(view >= 0, 0.5, np.nan)
+        width = 2 if two.any() else 1
+        return view[:, :width], pixel[:, :width], spacing[:, :width]
+
+    out = subdivide(ReflectedMesh(P, np.array([[0, 1, 2]])), views, max_edge=np.inf)
+    e = _edges(out.triangles)
+    span = np.linalg.norm(out.positions[e[:, 0], :2] - out.positions[e[:, 1], :2], axis=1) / 0.5
+    assert span.max() <= EDGE_PIXELS + 1e-9

@@ -77,7 +77,11 @@ def subdivide(mesh: ReflectedMesh, views, max_edge: float, min_edge: float = 0.0
         ea, eb = a[long], b[long]
         new = (P[ea] + P[eb]) / 2
         new_attrs = {k: (v[ea] + v[eb]) / 2 for k, v in attrs.items()}
-        new_view, new_pixel, new_spacing = _slots(views(new, new_attrs), view.shape[1])
+        new_view, new_pixel, new_spacing = _slots(views(new, new_attrs))
+        # New vertices may be seen in more views than the old ones, or fewer: one width for both.
+        width = max(view.shape[1], new_view.shape[1])
+        view, pixel, spacing = _slots((view, pixel, spacing), width)
+        new_view, new_pixel, new_spacing = _slots((new_view, new_pixel, new_spacing), width)
         P = np.concatenate([P, new])
         attrs = {k: np.concatenate([v, new_attrs[k]]) for k, v in attrs.items()}
         view, pixel, spacing = (np.concatenate(x) for x in ((view, new_view), (pixel, new_pixel), (spacing, new_spacing)))
@@ -88,7 +92,7 @@ def subdivide(mesh: ReflectedMesh, views, max_edge: float, min_edge: float = 0.0
 
 
 def _slots(views, width: int | None = None):
-    """A views() answer as (view int64, pixel float32, spacing float32), ``width`` slots wide."""
+    """A views() answer as (view int64, pixel float32, spacing float32), widened to ``width`` slots."""
     view, pixel, spacing = (np.asarray(views[0], np.int64), np.asarray(views[1], np.float32),
                             np.asarray(views[2], np.float32))
     if width is not None and view.shape[1] != width:
