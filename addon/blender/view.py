@@ -9,6 +9,7 @@ import gpu
 import numpy as np
 
 from ..core import charts
+from ..core.mesh import vertex_normals
 from ..core.subdivision import ReflectedMesh, map_views, subdivide
 from . import scene as scn
 from .gpu import envmap, shaders
@@ -75,10 +76,8 @@ def _portals(pieces) -> ReflectedMesh:
     positions, normals, triangles, labels, n = [], [], [], [], 0
     for k, c in enumerate(pieces):
         m = c.core
-        normal = np.zeros_like(m.vertices)
-        np.add.at(normal, m.triangles.ravel(), m.corner_normals.reshape(-1, 3).astype(np.float64))
         positions.append(m.vertices)
-        normals.append(normal / np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-30))
+        normals.append(vertex_normals(len(m.vertices), m.triangles, m.corner_normals))
         triangles.append(m.triangles.astype(np.int64) + n)
         labels.append(np.full(len(m.triangles), k))
         n += len(m.vertices)

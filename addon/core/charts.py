@@ -30,10 +30,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .mesh import Mesh
+from .mesh import Mesh, vertex_normals
 
-# Largest angle between a chart's triangle normals and their mean, radians: over ~25 degrees the
-# reflected rays of a concave or saddle-shaped part cross within the scene (two images).
+# Largest angle between a chart's triangle normals and their mean, radians: wider, the reflected
+# rays of a concave or saddle-shaped part cross within the scene (two images); narrower costs
+# more charts (each a ray map and layers) for little (measured on the four general mirrors).
 MAX_CONE = np.radians(40.0)
 # At most this many charts per reflector: each costs a ray map per location and bounce.
 MAX_CHARTS = 24
@@ -82,8 +83,9 @@ def split(meshes: list[Mesh]) -> list[Chart]:
     for r, mesh in enumerate(meshes):
         key = (mesh.name, mesh.digest())
         if key not in _CUT:
-            pieces = pieces_of(mesh)
-            _CUT[key] = [(own, np.concatenate([own, _margin(mesh, own)]) if len(pieces) > 1 else own) for own in pieces]
+            faces = _Faces.of(mesh)
+            pieces = pieces_of(mesh, faces)
+            _CUT[key] = [(own, np.concatenate([own, _margin(faces, own)]) if len(pieces) > 1 else own) for own in pieces]
             while len(_CUT) > _CUT_KEPT:
                 _CUT.pop(next(iter(_CUT)))
         cut = _CUT[key]
@@ -113,20 +115,35 @@ def ray_map_size(ray_map: int, charts: int, objects: int) -> int:
     return max(min(MIN_RAY_MAP, int(ray_map)), int(round(ray_map * np.sqrt(CHART_RAYS * objects / charts))))
 
 
-def pieces_of(mesh: Mesh) -> list[np.ndarray]:
+@dataclass(frozen=True, eq=False)
+class _Faces:
+    """Per triangle of a mesh: centre, unit mean corner normal, twice the area; and the pairs
+    of triangles sharing an edge."""
+
+    centre: np.ndarray
+    normal: np.ndarray
+    area: np.ndarray
+    pairs: np.ndarray
+
+    @classmethod
+    def of(cls, mesh: Mesh) -> "_Faces":
+        v = mesh.vertices[mesh.triangles]
+        normal = mesh.corner_normals.astype(np.float64).mean(axis=1)
+        normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-30)
+        area = np.linalg.norm(np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]), axis=1)
+        return cls(v.mean(axis=1), normal, area, _adjacent(mesh.triangles))
+
+
+def pieces_of(mesh: Mesh, faces: _Faces | None = None) -> list[np.ndarray]:
     """The triangle index sets of one reflector's charts, in a fixed order."""
+    faces = faces or _Faces.of(mesh)
     t = mesh.triangles
-    centre = mesh.vertices[t].mean(axis=1)
-    normal = mesh.corner_normals.astype(np.float64).mean(axis=1)
-    normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-30)
-    area = np.linalg.norm(np.cross(mesh.vertices[t[:, 1]] - mesh.vertices[t[:, 0]],
-                                   mesh.vertices[t[:, 2]] - mesh.vertices[t[:, 0]]), axis=1)
+    centre, normal, area, pairs = faces.centre, faces.normal, faces.area, faces.pairs
     least_area = MIN_AREA_SHARE * area.sum()
-    pairs = _adjacent(t)
     everything = np.arange(len(t))
     if _convex(mesh, everything):
         return [everything]
-    sign = _curvature_sign(mesh)
+    sign = _curvature_sign(mesh, area)
     parts = [p for s in (-1, 0, 1) for p in _components(everything[sign == s], pairs, len(t)) if len(p)]
     parts = _absorb_small(parts, pairs, len(t))
     final: list[np.ndarray] = []
@@ -149,18 +166,17 @@ def pieces_of(mesh: Mesh) -> list[np.ndarray]:
     return sorted((np.sort(p) for p in final), key=lambda p: int(p[0]))
 
 
-def _curvature_sign(mesh: Mesh) -> np.ndarray:
+def _curvature_sign(mesh: Mesh, area: np.ndarray) -> np.ndarray:
     """(T,) -1, 0 or 1: the sign of the Gaussian curvature at each triangle (0: flat), from
     the change of its corner normals across it (the shape operator's determinant), averaged
     over the triangles around each corner so that round-off does not speckle it:
         K = det[dN . a, dN . b] / det[dP . a, dP . b]
     with dP, dN the edge vectors of positions and normals from corner 0 and (a, b) an
-    orthonormal basis of the face's plane."""
+    orthonormal basis of the face's plane; ``area``: twice each triangle's area."""
     v = mesh.vertices[mesh.triangles]
     n = mesh.corner_normals.astype(np.float64)
     e1, e2 = v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]
     f = np.cross(e1, e2)
-    area = np.linalg.norm(f, axis=1)
     a = e1 / np.linalg.norm(e1, axis=1, keepdims=True)
     b = np.cross(f / area[:, None], a)
     d1, d2 = n[:, 1] - n[:, 0], n[:, 2] - n[:, 0]
@@ -215,11 +231,9 @@ def _convex(mesh: Mesh, part: np.ndarray) -> bool:
     """Every sampled vertex of the piece behind (or on) every sampled vertex's tangent plane."""
     tri = mesh.triangles[part]
     used = np.unique(tri)
-    normal = np.zeros((len(mesh.vertices), 3))
-    np.add.at(normal, tri.ravel(), mesh.corner_normals[part].reshape(-1, 3).astype(np.float64))
     planes = used[np.linspace(0, len(used) - 1, min(CONVEX_SAMPLES, len(used))).astype(np.int64)]
     points = used[np.linspace(0, len(used) - 1, min(8 * CONVEX_SAMPLES, len(used))).astype(np.int64)]
-    n = normal[planes] / np.maximum(np.linalg.norm(normal[planes], axis=1, keepdims=True), 1e-30)
+    n = vertex_normals(len(mesh.vertices), tri, mesh.corner_normals[part])[planes]
     v = mesh.vertices
     size = float(np.ptp(v[used], axis=0).max())
     ahead = (v[points] @ n.T) - np.einsum("ij,ij->i", v[planes], n)[None, :]
@@ -272,15 +286,13 @@ def _components(members: np.ndarray, pairs: np.ndarray, n: int) -> list[np.ndarr
     return [members[inverse == k] for k in range(len(roots))]
 
 
-def _margin(mesh: Mesh, own: np.ndarray) -> np.ndarray:
+def _margin(faces: _Faces, own: np.ndarray) -> np.ndarray:
     """Triangles next to ``own`` within MARGIN of its size, by paths over shared edges."""
-    t = mesh.triangles
-    centre = mesh.vertices[t].mean(axis=1)
+    centre = faces.centre
     reach = MARGIN * float(np.linalg.norm(np.ptp(centre[own], axis=0)))
-    pairs = _adjacent(t)
-    pairs = np.concatenate([pairs, pairs[:, ::-1]])
+    pairs = np.concatenate([faces.pairs, faces.pairs[:, ::-1]])
     step = np.linalg.norm(centre[pairs[:, 0]] - centre[pairs[:, 1]], axis=1)
-    dist = np.full(len(t), np.inf)
+    dist = np.full(len(centre), np.inf)
     dist[own] = 0.0
     while True:
         via = dist[pairs[:, 0]] + step

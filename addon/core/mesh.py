@@ -94,6 +94,14 @@ class Mesh:
         return h.hexdigest()
 
 
+def vertex_normals(n_vertices: int, triangles, corner_normals) -> np.ndarray:
+    """(n_vertices, 3) unit normals: the sum of the given triangles' corner normals at each
+    vertex (zero for a vertex none of them uses)."""
+    normal = np.zeros((n_vertices, 3))
+    np.add.at(normal, np.asarray(triangles).ravel(), np.asarray(corner_normals, np.float64).reshape(-1, 3))
+    return normal / np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-30)
+
+
 def with_area(vertices, triangles) -> np.ndarray:
     """(T,) bool: triangles with a usable normal (not degenerate)."""
     v = np.asarray(vertices, np.float64)
