@@ -61,17 +61,25 @@ def subdivide(mesh: ReflectedMesh, views, max_edge: float, min_edge: float = 0.0
     labels = np.asarray(mesh.labels, np.int64)
     attrs = {k: np.asarray(v, np.float64) for k, v in mesh.attributes.items()}
     view, pixel, spacing = _slots(views(P, attrs))
+    first_new = 0  # vertices from here on are new: only edges that reach one are judged again
     for _ in range(_MAX_ROUNDS):
-        e = T[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 3, 2)
+        # An edge between old vertices was judged short before, and still is: only the
+        # triangles with a new vertex can split (each edge's verdict is its own).
+        active = np.nonzero((T >= first_new).any(axis=1))[0]
+        e = T[active][:, [0, 1, 1, 2, 2, 0]].reshape(-1, 3, 2)
         key = np.minimum(e[..., 0], e[..., 1]) * len(P) + np.maximum(e[..., 0], e[..., 1])
         uniq, inv = np.unique(key.ravel(), return_inverse=True)
         a, b = uniq // len(P), uniq % len(P)
-        length = np.linalg.norm(P[a] - P[b], axis=1)
-        long = _long_edges(view[a], pixel[a], spacing[a], view[b], pixel[b], spacing[b], length)
-        long |= ((view[a] < 0).all(axis=1) & (view[b] < 0).all(axis=1)) & (length > max_edge)
-        long &= length > min_edge
+        long = np.zeros(len(uniq), bool)
+        judged = np.nonzero(b >= first_new)[0]  # b is the larger index
+        ja, jb = a[judged], b[judged]
+        length = np.linalg.norm(P[ja] - P[jb], axis=1)
+        verdict = _long_edges(view[ja], pixel[ja], spacing[ja], view[jb], pixel[jb], spacing[jb], length)
+        verdict |= ((view[ja] < 0).all(axis=1) & (view[jb] < 0).all(axis=1)) & (length > max_edge)
+        long[judged] = verdict & (length > min_edge)
         if not long.any():
             break
+        first_new = len(P)
         mid = np.full(len(uniq), -1, np.int64)
         mid[long] = len(P) + np.arange(int(long.sum()))
         ea, eb = a[long], b[long]
@@ -85,8 +93,11 @@ def subdivide(mesh: ReflectedMesh, views, max_edge: float, min_edge: float = 0.0
         P = np.concatenate([P, new])
         attrs = {k: np.concatenate([v, new_attrs[k]]) for k, v in attrs.items()}
         view, pixel, spacing = (np.concatenate(x) for x in ((view, new_view), (pixel, new_pixel), (spacing, new_spacing)))
-        T, parent = _split(T, mid[inv].reshape(-1, 3))
-        labels = labels[parent]
+        split, parent = _split(T[active], mid[inv].reshape(-1, 3))
+        still = np.ones(len(T), bool)
+        still[active] = False
+        T = np.concatenate([T[still], split])
+        labels = np.concatenate([labels[still], labels[active][parent]])
     order = np.argsort(labels, kind="stable")  # each label's triangles contiguous again
     return ReflectedMesh(P, T[order], attrs, labels[order])
 
@@ -105,13 +116,32 @@ def _slots(views, width: int | None = None):
 
 def _long_edges(va, pa, sa, vb, pb, sb, length) -> np.ndarray:
     """(E,) bool: edges to split, from both ends' slots (E, M): over EDGE_PIXELS in a view both
-    ends are seen in (unless a fold), or across the edge of a view one end is seen in."""
+    ends are seen in (unless a fold), or across the edge of a view one end is seen in. Most
+    edges have both ends in the same views, slot for slot (map_views fills slots in view
+    order): those compare slot i with slot i only, the others every slot with every slot."""
+    long = np.zeros(len(length), bool)
+    alike = (va == vb).all(axis=1)
+    i = np.nonzero(alike)[0]
+    with np.errstate(invalid="ignore"):
+        span = np.sqrt(np.sum(np.square(pa[i] - pb[i]), axis=2))
+        long[i] = ((va[i] >= 0) & (span > EDGE_PIXELS) & ~_fold(length[i, None], sa[i], sb[i])).any(axis=1)
+    j = np.nonzero(~alike)[0]
+    long[j] = _long_edges_across(va[j], pa[j], sa[j], vb[j], pb[j], sb[j], length[j])
+    return long
+
+
+def _fold(length, sa, sb) -> np.ndarray:
+    """Far apart in the map but short for the rays at its ends: a fold, which splitting does
+    not mend (straddling() drops such triangles)."""
+    return length < 0.5 * EDGE_PIXELS * np.fmin(sa, sb)
+
+
+def _long_edges_across(va, pa, sa, vb, pb, sb, length) -> np.ndarray:
+    """_long_edges for edges whose ends have different slots: every pair of slots compared."""
     same = (va[:, :, None] == vb[:, None, :]) & (va >= 0)[:, :, None]  # (E, M, M): slot i of a is slot j of b
     with np.errstate(invalid="ignore"):
-        span = np.linalg.norm(pa[:, :, None] - pb[:, None, :], axis=3)
-        # Far apart in the map but short for the rays at its ends: a fold, which splitting
-        # does not mend (straddling() drops such triangles).
-        fold = length[:, None, None] < 0.5 * EDGE_PIXELS * np.fmin(sa[:, :, None], sb[:, None, :])
+        span = np.sqrt(np.sum(np.square(pa[:, :, None] - pb[:, None, :]), axis=3))
+        fold = _fold(length[:, None, None], sa[:, :, None], sb[:, None, :])
         long = (same & (span > EDGE_PIXELS) & ~fold).any(axis=(1, 2))
         only_a = (va >= 0) & ~same.any(axis=2)
         only_b = (vb >= 0) & ~same.any(axis=1)
