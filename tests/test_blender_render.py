@@ -159,7 +159,8 @@ def test_cell_planned_ahead_draws_as_one_planned_on_entry(two_cells):
         camera.location.x = x
         bpy.context.view_layer.update()
         render_camera(bpy.context, cache, size=(128, 128), view=dolly)
-    assert len(dolly.scene._planned) == 1  # the next cell along x
+    # Every static object's part has planned its cell and the next one along x.
+    assert {tuple(sorted(part.plans)) for part in dolly.scene.parts.values()} == {((0, 0, 0), (1, 0, 0))}
     cache.wait_background(60)
     camera.location.x = 5.3
     bpy.context.view_layer.update()

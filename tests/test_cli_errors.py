@@ -195,7 +195,7 @@ MANIFESTS = {{
 @contextlib.contextmanager
 def setup(what):
     what = what or ""
-    saved = {{p.name: p.read_bytes() for p in cache.glob("*")}} if cache.exists() else {{}}
+    saved = {{p.name: p.read_bytes() for p in cache.glob("*") if p.is_file()}} if cache.exists() else {{}}
     patches = []
     try:
         if what == "damage location":
@@ -262,7 +262,7 @@ def setup(what):
         elif what and what != "damage location":  # a resumed build's result is kept
             for p in list(cache.glob("*")):
                 if p.name not in saved or not p.is_file():
-                    p.unlink() if not p.is_dir() else p.rmdir()
+                    shutil.rmtree(p) if p.is_dir() else p.unlink()
             for name, data in saved.items():
                 if not (cache / name).is_file() or (cache / name).read_bytes() != data:
                     (cache / name).unlink(missing_ok=True)

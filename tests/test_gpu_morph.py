@@ -28,34 +28,30 @@ def test_per_vertex_equals_numpy(tmp_path):
     cache = scn.open_current_cache(bpy.context)
     view = ReflectionView(bpy.context, cache, path="GPU")
     assert view.path == "GPU"
-    geometry = view.static_geometry
-    P = geometry.mesh.positions
-    # The mirror's own vertices (drawn as portals) sit on their trivial solution, t = 0: compare
-    # the diffuse ones.
-    portal = np.array([s.portal >= 0 for s in geometry.surfaces])[geometry.mesh.labels]
-    diffuse = np.ones(len(P), bool)
-    diffuse[np.unique(geometry.mesh.triangles[portal])] = False
     for eye in ([5.1, 0.1, 0.5], [4.85, -0.2, 0.3], [5.0, 0.0, 0.4]):
         view.items(np.array(eye), bpy.context.scene.objects)
-        reference = {p.layer: p for p in cache.morph(P, eye)}
-        # Points seen from about half of the cell's corners (next to a silhouette) may tip
-        # either way with the two solvers' different starting points: judge the others (a few
-        # floor points where it touches the sphere stay delicate: t = 0 at a grazing ray).
         cell = cache.locate(eye)
-        share = sum(w * cache.project(P[diffuse], int(i))[0].valid for i, w in zip(cell.corners, cell.weights))
-        clear = (share < 0.3) | (share > 0.7)
-        for layer, out in view.scene.static.outputs.items():
-            got = MORPHED_VERTEX.unpack(read_rows(out, len(P) * MORPHED_VERTEX.texels))
-            got = np.column_stack([got["virtual_point"], got["seen"]])[diffuse]
-            ref = reference[layer]
-            ref = type(ref)(ref.layer, ref.valid[diffuse], ref.reflection_point[diffuse], ref.depth[diffuse],
-                            ref.virtual_point[diffuse])
-            seen = got[:, 3] > 0.5
-            assert ref.valid.sum() > 1000
-            agree = (seen == ref.valid)[clear].mean()
+        by_layer = {}
+        for name in ("Plane", "Ball"):  # each static object is a part of its own
+            P = view.static[name].mesh.positions
+            reference = {p.layer: p for p in cache.morph(P, eye)}
+            # Points seen from about half of the cell's corners (next to a silhouette) may tip
+            # either way with the two solvers' different starting points: judge the others (a
+            # few floor points where it touches the sphere stay delicate: t = 0 at a grazing ray).
+            share = sum(w * cache.project(P, int(i))[0].valid for i, w in zip(cell.corners, cell.weights))
+            for layer, out in view.scene.static[name].outputs.items():
+                got = MORPHED_VERTEX.unpack(read_rows(out, len(P) * MORPHED_VERTEX.texels))
+                ref = reference[layer]
+                by_layer.setdefault(layer, []).append((got["virtual_point"], got["seen"] > 0.5, ref.virtual_point,
+                                                       ref.valid, share))
+        for layer, parts in by_layer.items():
+            got, seen, ref, valid, share = (np.concatenate(x) for x in zip(*parts))
+            assert valid.sum() > 1000
+            clear = (share < 0.3) | (share > 0.7)
+            agree = (seen == valid)[clear].mean()
             assert agree >= 0.99, agree
-            both = seen & ref.valid
-            err = np.linalg.norm(got[both, :3] - ref.virtual_point[both], axis=1)
+            both = seen & valid
+            err = np.linalg.norm(got[both] - ref[both], axis=1)
             assert np.median(err) < 1e-5  # float32 round-off
             seen_by_all = share[both] > 0.999  # elsewhere the two may blend different corners
             assert (err[seen_by_all] > 1e-4).mean() < 0.01

@@ -19,10 +19,13 @@ class Session:
         self.cache = scn.open_current_cache(context)
         self.note = scn.adopt_reflectors(context, self.cache)
         self.path = context.scene.reflmorph.path_mode
-        self.view = ReflectionView(context, self.cache, path=self.path)
+        # Static objects not kept refined beside the cache are refined in the background.
+        self.view = ReflectionView(context, self.cache, path=self.path, wait=False)
         self.handle = bpy.types.SpaceView3D.draw_handler_add(_draw, (), "WINDOW", "POST_VIEW")
         self.notice = ViewportNotice(self.cache)
-        self.dirty_static = False
+        self.dirty_static = False  # undo: everything read again
+        self.edited: dict[str, bool] = {}  # static objects moved (False) or reshaped (True) since the last draw
+        self.dirty_sync = False  # objects may have been added, deleted, hidden or made moving
         self.dirty_moving: set[str] = set()
         self.paused = ""
 
@@ -82,13 +85,15 @@ def _draw():
     if rv3d is None or region is None or not rv3d.is_perspective:
         return  # orthographic views have no eye point; the panel says so
     try:
-        if s.dirty_static or s.dirty_moving:
-            _refresh(ctx, s)
+        _refresh(ctx, s)
         eye = np.array(rv3d.view_matrix.inverted().translation)
         s.view.retain(_open_viewports(ctx))
-        # Each viewport keeps its own cell: two views in neighbouring cells do not re-plan per redraw.
+        # Each viewport keeps its own cell: two views in neighbouring cells do not re-plan per
+        # redraw; a cell not ready yet is prepared in the background, the last one drawn meanwhile.
         s.view.draw(np.array(rv3d.perspective_matrix), (region.width, region.height), eye, ctx.scene.objects,
-                    viewport=region.as_pointer())
+                    viewport=region.as_pointer(), wait=False)
+        if s.view.poll(ctx) and not bpy.app.timers.is_registered(_redraw_later):
+            bpy.app.timers.register(_redraw_later, first_interval=POLL_SECONDS)
     except Exception as e:  # a draw callback must never spam: report once, then switch off
         traceback.print_exc()
         s.paused = f"{type(e).__name__}: {e}"
@@ -108,21 +113,38 @@ def _stop_paused():
         stop(None, _session.paused)
 
 
+# While work remains in the background (refinements, cells, an edit settling), redraw this often.
+POLL_SECONDS = 0.1
+
+
+def _redraw_later():
+    _redraw()  # the draw polls the view, and registers this again while work remains
+
+
 def _refresh(context, s: Session):
+    """Apply the edits the depsgraph reported: each touches only its objects, but undo."""
     if s.dirty_static:
         s.view.close()
-        s.view = ReflectionView(context, s.cache, path=s.path)
+        s.view = ReflectionView(context, s.cache, path=s.path, wait=False)
     else:
-        s.view.refresh_moving(context, s.dirty_moving)
-    s.dirty_static = False
+        if s.edited:
+            s.view.edit(context, s.edited)
+        if s.dirty_sync:
+            s.view.sync(context)
+        if s.dirty_moving:
+            s.view.refresh_moving(context, s.dirty_moving)
+    s.dirty_static = s.dirty_sync = False
+    s.edited.clear()
     s.dirty_moving.clear()
 
 
 @bpy.app.handlers.persistent
 def on_depsgraph_update(scene, depsgraph):
-    """Edits: a reflector changed -> the cache is stale (pause); a static object changed ->
-    re-project it; a moving object deformed -> rebuild it (a pure move needs nothing). The
-    sampling volume only changes the next build: the cache keeps its own grid."""
+    """Edits: a reflector changed -> the cache is stale (pause); a static object moved or
+    reshaped -> drawn as moving until it settles (ReflectionView.edit); a moving object
+    deformed -> rebuild it (a pure move needs nothing); anything else -> objects may have come
+    or gone (sync). The sampling volume only changes the next build: the cache keeps its own
+    grid."""
     touched_reflector = False
     s = _session
     for update in depsgraph.updates:
@@ -130,6 +152,8 @@ def on_depsgraph_update(scene, depsgraph):
         if ob is None:
             if isinstance(update.id, bpy.types.Scene):
                 status.touch()
+            if s is not None:
+                s.dirty_sync = True
             continue
         if ob == scene.reflmorph.volume:
             status.touch()
@@ -141,7 +165,9 @@ def on_depsgraph_update(scene, depsgraph):
                 if update.is_updated_geometry:
                     s.dirty_moving.add(ob.name)
             elif update.is_updated_transform or update.is_updated_geometry:
-                s.dirty_static = True
+                s.edited[ob.name] = s.edited.get(ob.name, False) or update.is_updated_geometry
+            if not (update.is_updated_transform or update.is_updated_geometry):
+                s.dirty_sync = True  # a property, such as Moving, or visibility
     if touched_reflector:
         status.touch()
         if s is not None:

@@ -3,14 +3,19 @@ through the engine to the gpu passes, shared by the viewport overlay and the off
 
 from __future__ import annotations
 
+import os
+import time
 from collections import OrderedDict
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
 
 import gpu
 import numpy as np
 
 from ..core import charts
 from ..core.mesh import vertex_normals
-from ..core.subdivision import ReflectedMesh, map_views, subdivide
+from ..core.refinement import Refined, Refinements, refine
+from ..core.subdivision import ReflectedMesh
 from . import scene as scn
 from .gpu import envmap, shaders
 from .gpu.context import ensure_gpu
@@ -36,39 +41,6 @@ def surface_of(material: scn.Material) -> Surface:
 def world_colour(scene) -> tuple:
     w = scene.world
     return (*tuple(w.color)[:3], 1.0) if w is not None else (0.05, 0.05, 0.05, 1.0)
-
-
-# Refinement stops at this share of the scene box diagonal: footprints vanish at caustics.
-MIN_EDGE_SHARE = 5e-4
-# Refinement projects every new vertex at each probe in every layer: with more layers than this
-# (a mirror cut into many charts) the probes are the grid's middle and two opposite corners,
-# not the middle and all eight.
-MANY_LAYERS = 8
-
-
-def refined(cache, mesh: ReflectedMesh) -> ReflectedMesh:
-    """Split triangles until every edge spans a few rays where a mirror shows it, judged from
-    the sampling grid's middle and its corners (what any eye in the volume may see)."""
-    if len(mesh.triangles) == 0:
-        return mesh
-    g = cache.grid
-    n = np.asarray(g.shape) - 1
-    layers = cache.layers
-    corners = [(0, 0, 0), (1, 1, 1)] if len(layers) > MANY_LAYERS else list(np.ndindex(2, 2, 2))
-    probes = sorted({int(g.index(n // 2))} | {int(g.index(n * np.array(c))) for c in corners})
-
-    def views(points, attributes):
-        owner = np.rint(attributes["owner"][:, 0]).astype(np.int64)  # a mirror's own points are no reflection of it
-        return map_views(cache.project_at(points, probes, owner), layers, len(points))
-
-    diagonal = float(np.linalg.norm(cache.box[1] - cache.box[0]))
-    return subdivide(mesh, views, max_edge=diagonal / 48, min_edge=diagonal * MIN_EDGE_SHARE)
-
-
-def _merged(a: ReflectedMesh, b: ReflectedMesh, label_offset: int) -> ReflectedMesh:
-    return ReflectedMesh(np.concatenate([a.positions, b.positions]), np.concatenate([a.triangles, b.triangles + len(a.positions)]),
-                         {k: np.concatenate([a.attributes[k], b.attributes[k]]) for k in a.attributes},
-                         np.concatenate([a.labels, b.labels + label_offset]))
 
 
 def _portals(pieces) -> ReflectedMesh:
@@ -100,17 +72,38 @@ def gpu_path_available() -> bool:
         return False
 
 
+# A static object edited (moved, reshaped) is drawn as a moving one until it has had no edit
+# for this long (a drag in progress), then refined and drawn as static again.
+SETTLE_SECONDS = 0.5
+PORTALS = None  # the static part of the reflectors' own triangles (object parts are named)
+
+
+@dataclass
+class _Edited:
+    """A static object drawn as moving while it is edited."""
+
+    last: float  # time.monotonic() of its latest edit
+    refining: Future | None = None  # its static part being made, once it has settled
+
+
 class ReflectionView:
     """The reflections of one scene for any number of viewports. ``path``: "GPU" projects every
     vertex in a compute shader each frame; "CPU" projects static geometry once per cell
     (blended in the vertex shader) and moving objects each frame in numpy; "AUTO" is the GPU
     where it works. Each viewport (a key: a region's pointer) has its own draw path, so that
-    viewports in different cells keep their own cells."""
+    viewports in different cells keep their own cells.
 
-    def __init__(self, context, cache, depsgraph=None, path: str = "AUTO"):
+    Each static object is a part of its own: culled and refined once per cache and kept beside
+    it (core.refinement), nearest the mirrors first, in parallel. ``wait``: have every part
+    ready before returning (an offscreen render); else (the viewport) the parts not kept yet are
+    made in the background and drawn as they come (poll()). Editing a static object re-does
+    that object only (edit(), sync())."""
+
+    def __init__(self, context, cache, depsgraph=None, path: str = "AUTO", wait: bool = True):
         ensure_gpu()
         depsgraph = depsgraph or context.evaluated_depsgraph_get()
         self.cache = cache
+        self.refinements = Refinements(cache)
         self.renderer = ReflectionRenderer()
         self.background = world_colour(context.scene)
         self.mirrors, self._reflector_data = [], []
@@ -124,22 +117,44 @@ class ReflectionView:
         pieces = charts.split(scn.reflector_meshes(context, depsgraph, reflectors)) if reflectors else []
         self.reflectors = [(k, ReflectionRenderer.reflector_batch(c.core.vertices, c.core.triangles, "id"))
                            for k, c in enumerate(pieces)]
-        diffuse = scn.diffuse_objects(context)
-        mesh, groups = scn.diffuse_geometry([ob for ob in diffuse if not ob.reflmorph.dynamic], depsgraph)
-        surfaces = [surface_of(g.material) for g in groups]
-        # The reflectors themselves, as seen in reflections: portals onto the next bounce, chart by chart.
-        mesh = _merged(mesh, _portals(pieces), len(surfaces))
-        surfaces += [Surface(portal=int(k)) for k in charts.portal_ids(pieces)]
-        mesh.attributes["owner"] = Geometry(mesh, surfaces).vertex_owner()[:, None].astype(np.float64)
-        self.static_geometry = Geometry(refined(cache, mesh), surfaces)
         self.levels = cache.settings.bounces
+        self._pool = ThreadPoolExecutor(max_workers=os.cpu_count() or 1, thread_name_prefix="reflmorph-refine")
+        # The reflectors themselves, as seen in reflections: portals onto the next bounce, chart by chart.
+        portals = Geometry(_portals(pieces), [Surface(portal=int(k)) for k in charts.portal_ids(pieces)])
+        portals = Geometry(refine(cache, portals.mesh, portals.vertex_owner()), portals.surfaces)
+        self.static: dict = {PORTALS: portals}  # part key -> Geometry drawn as static
+        self.refined: dict[str, Refined] = {}  # static object -> what its refinement did
+        self._matrices: dict[str, np.ndarray] = {}  # static object -> its matrix_world when refined
+        self._refining: dict[str, Future] = {}
+        self._edited: dict[str, _Edited] = {}
+        diffuse = scn.diffuse_objects(context)
         self.moving_geometry = {ob.name: self._moving(ob, depsgraph) for ob in diffuse if ob.reflmorph.dynamic}
+        for ob in _nearest_first([ob for ob in diffuse if not ob.reflmorph.dynamic], depsgraph, self.cache.reflector_box):
+            self._refining[ob.name] = self._refine(ob, depsgraph)
+        if wait:
+            for name, future in self._refining.items():
+                self._adopt(name, future.result())
+            self._refining.clear()
         self.path = "GPU" if path in ("AUTO", "GPU") and gpu_path_available() else "CPU"
-        self._new_scene()
-
-    def _new_scene(self):
-        self.scene = PATHS[self.path](self.cache, self.static_geometry, self.moving_geometry)
+        self.scene = PATHS[self.path](self.cache, self.static, self.moving_geometry)
         self._viewports: OrderedDict = OrderedDict()  # viewport key -> its draw path
+
+    def _refine(self, ob, depsgraph) -> Future:
+        """Refine a static object on the pool: its triangles read here (bpy), the rest there."""
+        mesh, groups = scn.diffuse_geometry([ob], depsgraph)
+        surfaces = [surface_of(g.material) for g in groups]
+        matrix = np.array(ob.matrix_world)
+
+        def work():
+            done = self.refinements.get(mesh, len(groups))
+            return done, Geometry(done.mesh, surfaces), matrix
+
+        return self._pool.submit(work)
+
+    def _adopt(self, name, result):
+        done, geometry, matrix = result
+        self.refined[name], self.static[name], self._matrices[name] = done, geometry, matrix
+        return geometry
 
     def viewport(self, key=None):
         """The draw path of viewport ``key`` (None: the one of the offscreen render)."""
@@ -156,6 +171,9 @@ class ReflectionView:
     def close(self):
         self.scene.close()
         self._viewports.clear()
+        for future in self._refining.values():
+            future.cancel()
+        self._pool.shutdown(wait=False, cancel_futures=True)
 
     def envmap_mirrors(self) -> list:
         """(batch, tint) of each reflector with its shading normals, for the environment map."""
@@ -164,18 +182,29 @@ class ReflectionView:
 
     @property
     def description(self) -> str:
-        return self.scene.description
+        return self.scene.description + (f"; {self.culled_share:.0%} of static triangles culled (no mirror shows them)"
+                                          if self.refined else "")
 
-    def _moving(self, ob, depsgraph) -> Geometry:
-        """Refined in world space where the object is now, kept in object space to follow it."""
+    @property
+    def culled_share(self) -> float:
+        """The share of the static objects' triangles no mirror shows to any eye in the volume."""
+        total = sum(r.triangles for r in self.refined.values())
+        return sum(r.culled for r in self.refined.values()) / total if total else 0.0
+
+    @property
+    def static_triangles(self) -> int:
+        return sum(len(g.mesh.triangles) for g in self.static.values())
+
+    @property
+    def static_vertices(self) -> int:
+        return sum(len(g.mesh.positions) for g in self.static.values())
+
+    def _moving(self, ob, depsgraph, refined: bool = True) -> Geometry:
+        """Refined in world space where the object is now (``refined``: else as it is), kept in
+        object space to follow it."""
         mesh, groups = scn.diffuse_geometry([ob], depsgraph)
-        mesh.attributes["owner"] = np.full((len(mesh.positions), 1), -1.0)
-        fine = refined(self.cache, mesh)
-        M = np.array(ob.matrix_world)
-        inv = np.linalg.inv(M)
-        local = ReflectedMesh(fine.positions @ inv[:3, :3].T + inv[:3, 3], fine.triangles,
-                              {**fine.attributes, "normal": fine.attributes["normal"] @ M[:3, :3]}, fine.labels)
-        return Geometry(local, [surface_of(g.material) for g in groups])
+        fine = refine(self.cache, mesh) if refined else mesh
+        return _in_object_space(Geometry(fine, [surface_of(g.material) for g in groups]), np.array(ob.matrix_world))
 
     def refresh_moving(self, context, names, depsgraph=None):
         """Rebuild moving objects whose geometry changed (a deformation, not just a move)."""
@@ -184,17 +213,111 @@ class ReflectionView:
             ob = context.scene.objects.get(name)
             if ob is not None and name in self.moving_geometry:
                 self.moving_geometry[name] = self._moving(ob, depsgraph)
-        self.close()
-        self._new_scene()
+                self.scene.set_moving(name, self.moving_geometry[name])
 
-    def items(self, eye, objects, viewport=None) -> list:
+    # -- edits of static objects ------------------------------------------------------------
+
+    def edit(self, context, names, depsgraph=None, now: float | None = None):
+        """Static objects ``names`` were moved or reshaped: each is drawn as a moving object
+        from now on (its static part dropped; its triangles as they are now when reshaped,
+        else its refined ones, following its matrix) until it settles (poll())."""
+        depsgraph = depsgraph or context.evaluated_depsgraph_get()
+        now = time.monotonic() if now is None else now
+        for name, reshaped in names.items():
+            ob = context.scene.objects.get(name)
+            if ob is None:
+                continue
+            edited = self._edited.get(name)
+            if edited is None:
+                part = self.static.pop(name, None)
+                self.scene.remove_static(name)
+                future = self._refining.pop(name, None)
+                if future is not None:
+                    future.cancel()
+                if part is not None and not reshaped:
+                    geometry = _in_object_space(part, self._matrices[name])
+                else:
+                    geometry = self._moving(ob, depsgraph, refined=False)
+                edited = self._edited[name] = _Edited(now)
+                self.scene.set_moving(name, geometry)
+            elif reshaped:
+                self.scene.set_moving(name, self._moving(ob, depsgraph, refined=False))
+            edited.last = now
+            if edited.refining is not None:  # edited again while settling: settle later
+                edited.refining.cancel()
+                edited.refining = None
+
+    def sync(self, context, depsgraph=None):
+        """Static objects added, deleted, hidden or made moving since: only they change."""
+        depsgraph = depsgraph or context.evaluated_depsgraph_get()
+        diffuse = {ob.name: ob for ob in scn.diffuse_objects(context)}
+        static = {n for n, ob in diffuse.items() if not ob.reflmorph.dynamic}
+        known = (set(self.static) | set(self._refining) | set(self._edited)) - {PORTALS}
+        for name in known - static:
+            self.static.pop(name, None)
+            self.refined.pop(name, None)
+            self.scene.remove_static(name)
+            for future in (self._refining.pop(name, None), getattr(self._edited.pop(name, None), "refining", None)):
+                if future is not None:
+                    future.cancel()
+            self.scene.remove_moving(name)
+        for name in sorted(static - known):
+            self._refining[name] = self._refine(diffuse[name], depsgraph)
+        moving = {n for n, ob in diffuse.items() if ob.reflmorph.dynamic}
+        for name in set(self.moving_geometry) - moving:
+            del self.moving_geometry[name]
+            self.scene.remove_moving(name)
+        for name in moving - set(self.moving_geometry):
+            self.moving_geometry[name] = self._moving(diffuse[name], depsgraph)
+            self.scene.set_moving(name, self.moving_geometry[name])
+
+    def poll(self, context, now: float | None = None) -> bool:
+        """Draw what became ready: static objects refined in the background, edited ones that
+        settled (refined again, then drawn as static once every viewport draws them so).
+        Returns whether work remains (call again after a while, redrawing)."""
+        now = time.monotonic() if now is None else now
+        for name, future in list(self._refining.items()):
+            if future.done():
+                del self._refining[name]
+                self.scene.add_static(name, self._adopt(name, future.result()))
+        for name, edited in list(self._edited.items()):
+            ob = context.scene.objects.get(name)
+            if edited.refining is None and now - edited.last >= SETTLE_SECONDS and ob is not None:
+                edited.refining = self._refine(ob, context.evaluated_depsgraph_get())
+            elif edited.refining is not None and edited.refining.done():
+                if name not in self.static:
+                    self.scene.add_static(name, self._adopt(name, edited.refining.result()))
+                if all(v.draws(name) for v in self._viewports.values()):
+                    del self._edited[name]
+                    self.scene.remove_moving(name)
+        return bool(self._refining or self._edited or self.scene.pending())
+
+    def items(self, eye, objects, viewport=None, wait: bool = True) -> list:
         """Draw items for ``eye`` in ``viewport``; ``objects`` maps names to objects (for
-        moving ones' matrices)."""
-        return self.viewport(viewport).update(eye, objects)
+        moving ones' matrices). ``wait``: see CpuPath.update."""
+        return self.viewport(viewport).update(eye, objects, wait)
 
-    def draw(self, view_proj, size, eye, objects, mode=0, passthrough=False, viewport=None):
+    def draw(self, view_proj, size, eye, objects, mode=0, passthrough=False, viewport=None, wait: bool = True):
         """Passes 1-3 into the bound framebuffer; returns the reflection target (for reading)."""
-        target = self.renderer.reflections(view_proj, size, self.reflectors, self.items(eye, objects, viewport),
+        target = self.renderer.reflections(view_proj, size, self.reflectors, self.items(eye, objects, viewport, wait),
                                            self.background if mode == 0 else (0, 0, 0, 0), mode, self.levels)
         self.renderer.composite(view_proj, self.mirrors, target, passthrough)
         return target
+
+
+def _in_object_space(g: Geometry, matrix_world: np.ndarray) -> Geometry:
+    """World-space geometry in the object space of ``matrix_world`` (to follow the object)."""
+    M = np.asarray(matrix_world, np.float64)
+    inv = np.linalg.inv(M)
+    m = g.mesh
+    local = ReflectedMesh(m.positions @ inv[:3, :3].T + inv[:3, 3], m.triangles,
+                          {**m.attributes, "normal": m.attributes["normal"] @ M[:3, :3]}, m.labels)
+    return Geometry(local, g.surfaces)
+
+
+def _nearest_first(obs, depsgraph, reflector_box) -> list:
+    """Objects by the distance of their bounding boxes' centres to the reflectors' box."""
+    lo, hi = reflector_box
+    centres = [b.mean(axis=0) for b in scn.bounds(obs, depsgraph)]
+    return [ob for _, ob in sorted(zip((float(np.linalg.norm(c - np.clip(c, lo, hi))) for c in centres), obs),
+                                   key=lambda x: x[0])]

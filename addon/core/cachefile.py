@@ -257,13 +257,34 @@ def read_location(path, identity: schema.Identity, expect: tuple[int, str] | Non
             if digest is None:
                 f.seek(0)
                 digest = _sha256(f)
-        except (OSError, EOFError, ValueError, struct.error, zipfile.BadZipFile, zipfile.LargeZipFile,
-                NotImplementedError, UnicodeDecodeError, KeyError, OverflowError, IndexError) as e:
-            if isinstance(e, CorruptCacheError):
-                raise
-            raise CorruptCacheError(f"cache file {path} is truncated or corrupt ({type(e).__name__}: {e}); "
-                                    "rebuild the cache") from None
+        except _UNREADABLE as e:
+            _corrupt(path, e)
     return reader.arrays, reader.meta, (size, digest)
+
+
+def read_arrays(path, reader: schema.ArrayReader) -> dict[str, np.ndarray]:
+    """A file's arrays, each member checked against ``reader.rows`` before it is read (the
+    derived files: derived.py). A missing file raises FileNotFoundError."""
+    path = Path(path)
+    with open_regular(path) as f:
+        try:
+            with zipfile.ZipFile(f) as z:
+                _members(z, reader, os.fstat(f.fileno()).st_size)
+        except _UNREADABLE as e:
+            _corrupt(path, e)
+    return reader.arrays
+
+
+# What the zip and .npy readers raise on a damaged file.
+_UNREADABLE = (OSError, EOFError, ValueError, struct.error, zipfile.BadZipFile, zipfile.LargeZipFile,
+               NotImplementedError, UnicodeDecodeError, KeyError, OverflowError, IndexError)
+
+
+def _corrupt(path, e: Exception):
+    if isinstance(e, CorruptCacheError):
+        raise e
+    raise CorruptCacheError(f"cache file {path} is truncated or corrupt ({type(e).__name__}: {e}); "
+                            "rebuild the cache") from None
 
 
 def _sha256(f) -> str:
@@ -273,9 +294,9 @@ def _sha256(f) -> str:
     return h.hexdigest()
 
 
-def _members(z: zipfile.ZipFile, loc: schema.LocationReader, file_size: int):
-    """Read the known members of a location zip in schema order, each checked before it is read."""
-    for row in schema.LOCATION:
+def _members(z: zipfile.ZipFile, loc: schema.ArrayReader, file_size: int):
+    """Read the known members of a zip in its rows' order, each checked before it is read."""
+    for row in loc.rows:
         for name, plane in loc.expected(row):
             try:
                 info = z.getinfo(name + ".npy")

@@ -231,31 +231,23 @@ class Identity:
     sizes: dict
 
 
-class LocationReader:
-    """The sizes and arrays read so far from one location file (see LOCATION)."""
+class ArrayReader:
+    """The sizes and arrays read so far from one file of Members (LOCATION, or a derived
+    file's rows: REACH, REFINED)."""
 
-    def __init__(self, name: str, identity: Identity):
+    def __init__(self, name: str, sizes: dict, rows: tuple):
         self.name = name
-        self.sizes = dict(identity.sizes)
-        self.index = identity.index
-        self.inputs = identity.inputs
-        self.node = identity.node
-        self.box = identity.box
+        self.sizes = dict(sizes)
+        self.rows = rows
         self.arrays: dict[str, np.ndarray] = {}
         self.meta: dict = {}
-        self.keys: list[tuple[int, int]] = []  # (reflector, bounce) of each plane
-        self.valid: dict[int, np.ndarray] = {}  # plane -> (W, W) bool texels with a ray
-        self.layers: list[tuple[int, ...]] = []
 
     def bad(self, member: str, problem: str):
         raise CorruptCacheError(f"cache file {self.name}: {member} {problem}; rebuild the cache")
 
     def expected(self, m: Member) -> list[tuple[str, int | None]]:
         """The members a row stands for, with the plane each is of (None: not per plane)."""
-        if not m.planes:
-            return [(m.name, None)]
-        pick = {"first": lambda b: b == 1, "later": lambda b: b > 1, "all": lambda b: True}[m.planes]
-        return [(m.name.format(i=i), i) for i, (_, b) in enumerate(self.keys) if pick(b)]
+        return [(m.name, None)]
 
     def check_shape(self, m: Member, member: str, shape: tuple) -> int:
         """Check a header's shape against the row (recording the sizes it defines); returns
@@ -289,6 +281,27 @@ class LocationReader:
         self.arrays[member] = a
         if m.check is not None:
             m.check(a, self, member, plane)
+
+
+class LocationReader(ArrayReader):
+    """The sizes and arrays read so far from one location file (see LOCATION)."""
+
+    def __init__(self, name: str, identity: Identity):
+        super().__init__(name, identity.sizes, LOCATION)
+        self.index = identity.index
+        self.inputs = identity.inputs
+        self.node = identity.node
+        self.box = identity.box
+        self.keys: list[tuple[int, int]] = []  # (reflector, bounce) of each plane
+        self.valid: dict[int, np.ndarray] = {}  # plane -> (W, W) bool texels with a ray
+        self.layers: list[tuple[int, ...]] = []
+
+    def expected(self, m: Member) -> list[tuple[str, int | None]]:
+        """The members a row stands for, with the plane each is of (None: not per plane)."""
+        if not m.planes:
+            return [(m.name, None)]
+        pick = {"first": lambda b: b == 1, "later": lambda b: b > 1, "all": lambda b: True}[m.planes]
+        return [(m.name.format(i=i), i) for i, (_, b) in enumerate(self.keys) if pick(b)]
 
 
 def _meta(a, loc: LocationReader, member, plane):
@@ -454,3 +467,51 @@ def dtype_allowed(m: Member, dtype: np.dtype) -> bool:
     if m.dtypes == ("U",):
         return dtype.kind == "U" and dtype.itemsize <= 4 * MAX_META_CHARS
     return dtype in m.dtypes
+
+
+# -- derived files (derived.py) --------------------------------------------------------------
+# Sizes: n vertices, m triangles (bounded by the file); G surface groups and the item's key
+# come from the reader (the scene's object), the reach grid's side from reach.RESOLUTION.
+
+DERIVED_META = {"kind": Text(re.compile(r"[a-z]+")), "key": Text(HEX64)}
+
+
+def _derived_meta(a, reader, member, plane):
+    record = parse_json(str(a).encode("utf-8"), f"cache file {reader.name}: {member}")
+    try:
+        check_json(record, {**DERIVED_META, **reader.spec})
+    except CorruptCacheError as e:
+        reader.bad(member, str(e))
+    if record["kind"] != reader.kind or record["key"] != reader.key:
+        reader.bad(member, f"is of another {record['kind']} item than the {reader.kind} asked for")
+    reader.meta = record
+
+
+def _zero_one(a, reader, member, plane):
+    if (a > 1).any():
+        reader.bad(member, "holds values other than 0 and 1")
+
+
+def _triangles(a, reader, member, plane):
+    if len(a) and (int(a.min()) < 0 or int(a.max()) >= reader.sizes["n"]):
+        reader.bad(member, f"name vertices outside 0..{reader.sizes['n'] - 1}")
+
+
+def _labels(a, reader, member, plane):
+    G = reader.sizes["G"]
+    if len(a) and (int(a.min()) < 0 or int(a.max()) >= G or (np.diff(a) < 0).any()):
+        reader.bad(member, f"are not ascending surface groups 0..{G - 1}")
+
+
+REACH = (
+    Member("meta", ("U",), (), check=_derived_meta),
+    Member("voxels", (U1,), ("R", "R", "R"), check=_zero_one),
+)
+REFINED = (
+    Member("meta", ("U",), (), check=_derived_meta),
+    Member("positions", (F8,), ("n", 3), finite="all", most={"n": _BY_FILE}),
+    Member("normal", (F4,), ("n", 3), finite="all"),
+    Member("uv", (F4,), ("n", 2), finite="all"),
+    Member("triangles", (I4,), ("m", 3), most={"m": _BY_FILE}, check=_triangles),
+    Member("labels", (I4,), ("m",), check=_labels),
+)

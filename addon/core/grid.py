@@ -109,15 +109,29 @@ class Grid:
         if not np.isfinite(eye).all():
             raise InputError(f"the eye position {eye.tolist()} is not finite")
         n = np.asarray(self.shape)
-        held = np.where(n > 1, np.clip(eye, self.lo, self.hi), eye)
-        outside = float(np.linalg.norm(eye - held))
-        span = np.where(n > 1, self.hi - self.lo, 1.0)
-        f = np.clip(np.where(n > 1, (held - self.lo) / span * (n - 1), 0.0), 0, n - 1)
-        cell = np.minimum(np.floor(f), np.maximum(n - 2, 0)).astype(np.int64)
-        frac = f - cell
+        f = np.clip(self._node_coordinates(eye), 0, n - 1)
+        return self.locate_in(np.minimum(np.floor(f), np.maximum(n - 2, 0)).astype(np.int64), eye)
+
+    def locate_in(self, cell, eye) -> CellLocation:
+        """``eye`` weighted in ``cell``, which need not hold it: at the nearest point of that
+        cell's box, as locate() does beyond the grid (the cell drawn while the eye's own is
+        prepared)."""
+        cell = np.asarray(cell, np.int64)
+        eye = np.asarray(eye, np.float64)
+        n = np.asarray(self.shape)
+        frac = np.clip(self._node_coordinates(eye) - cell, 0.0, 1.0)
         w = np.prod(np.where(CORNER_OFFSETS == 1, frac, 1 - frac), axis=1)
+        # The nearest point of the cell's box (a flat axis takes any value).
+        nearest = np.where(n > 1, self.lo + (cell + frac) * self.spacing, eye)
+        outside = float(np.linalg.norm(eye - nearest))
         inside = outside <= 1e-9 * max(float(np.linalg.norm(self.hi - self.lo)), 1e-300)
         return CellLocation(tuple(int(c) for c in cell), self.corners(cell), w, inside, outside)
+
+    def _node_coordinates(self, eye) -> np.ndarray:
+        """Continuous node coordinates of a point (0 on flat axes)."""
+        n = np.asarray(self.shape)
+        span = np.where(n > 1, self.hi - self.lo, 1.0)
+        return np.where(n > 1, (eye - self.lo) / span * (n - 1), 0.0)
 
     def corners(self, cell) -> np.ndarray:
         """(8,) location indices of a cell's corners, CORNER_OFFSETS order."""

@@ -2,16 +2,19 @@
 location), uploaded per cell and blended in the vertex shader each frame; moving objects morphed
 in numpy every frame and drawn at their virtual points.
 
-CpuScene holds what every viewport shares: the static vertex buffer, the projections per
-location, the cells planned ahead and the cells in use; CpuPath is one viewport's: the cell its
-eye is in and where the eye heads. Two viewports in two cells keep both cells.
+CpuScene holds what every viewport shares; each static object is a part of it (CpuPart: its
+projections per location, its cells planned and uploaded), so that adding, removing or editing
+one object re-does that object only. CpuPath is one viewport's: the cell its eye is in and where
+the eye heads. A cell is planned on the background thread: until every part of it is ready, a
+viewport that was in another cell draws that one (weighted at its nearest point to the eye), so
+no frame waits for a cell; a part added to the eye's own cell is drawn once it is ready.
 """
 
 from __future__ import annotations
 
-import weakref
 from collections import OrderedDict
 from concurrent.futures import Future
+from dataclasses import dataclass, field
 from functools import partial
 
 import gpu
@@ -25,7 +28,8 @@ from . import shaders
 from .draw_items import DrawItem, Geometry
 from .textures import row_texture
 
-_PLANS_KEPT = 2  # cells planned ahead of the eye and kept (a plan holds a cell's corner projections)
+_PLANS_KEPT = 4  # cells per part planned (or being planned) and kept: the eyes' and those ahead
+_UPLOADS_KEPT = 2  # cells per part kept on the GPU: those viewports draw
 
 
 def _bind_blend(corners, params, sh):
@@ -33,116 +37,104 @@ def _bind_blend(corners, params, sh):
     sh.uniform_block("blend", params)
 
 
+@dataclass
 class CpuCell:
-    """One cell's static draw data on the GPU, per layer: the corner projections, the blend's
-    uniform buffer and the kept triangles' batches (with their surfaces)."""
+    """One cell's static draw data on the GPU: per part and layer the corner projections and
+    the kept triangles' batches, and one blend uniform buffer per layer."""
 
-    def __init__(self, key, layers: list):
-        self.key = key
-        self.layers = layers  # (layer, corner texture, uniform buffer, [(batch, surface)])
+    key: tuple
+    generation: int  # of the scene's parts it was made from
+    pieces: list  # (layer, corner texture, [(batch, surface)]) of every ready part
+    parts: frozenset  # the keys of the parts it draws
+    complete: bool  # every part of the scene is in it
+    params: dict = field(default_factory=dict)  # layer -> uniform buffer
 
     def items(self, cache, cell, eye) -> list[DrawItem]:
         values = cell_values(cache.grid.locations()[cell.corners], cell.weights, eye)
-        items = []
-        for layer, corners, params, batches in self.layers:
+        for layer, params in self.params.items():
             params.update(gpu.types.Buffer("FLOAT", BLEND_PARAMS.floats,
                                            BLEND_PARAMS.pack(cell=values, agree_angle=agree_angle(cache, cell, layer))))
-            bind = partial(_bind_blend, corners, params)
-            items += [DrawItem(batch, layer, surface, shaders.reflected_blend(), bind) for batch, surface in batches]
-        return items
+        sh = shaders.reflected_blend()
+        return [DrawItem(batch, layer, surface, sh, partial(_bind_blend, corners, self.params[layer]))
+                for layer, corners, batches in self.pieces for batch, surface in batches]
 
 
-class CpuScene:
-    """What every viewport of the CPU path shares (see the module docstring)."""
+class CpuPart:
+    """One static object of the CPU path: its geometry, its projections per location, and per
+    cell its plan (a future, numpy only: made in the background) and its upload."""
 
-    name = "CPU"
-    description = "CPU: static once per cell, moving each frame"
-
-    def __init__(self, cache, static: Geometry, moving: dict[str, Geometry]):
+    def __init__(self, cache, geometry: Geometry, vertex_format):
         self.cache = cache
-        self.static = static
-        self.moving = moving
-        self.points = cache.static(static.mesh.positions, static.vertex_owner())
-        self._format = gpu.types.GPUVertFormat()
-        for name, width in (("pos", 3), ("nor", 3), ("uv", 2)):
-            self._format.attr_add(id=name, comp_type="F32", len=width, fetch_mode="FLOAT")
-        self._planned: OrderedDict[tuple, Future] = OrderedDict()  # cells ahead of an eye -> future of _plan
-        self._cells = weakref.WeakValueDictionary()  # cell -> CpuCell, while a viewport draws it
-        self.cells_prepared = 0  # cells made ready to draw (each a cell change's cost)
+        self.geometry = geometry
+        self.points = cache.static(geometry.mesh.positions, geometry.vertex_owner())
+        self._format = vertex_format
+        self.plans: OrderedDict[tuple, Future] = OrderedDict()
+        self.uploads: OrderedDict[tuple, list] = OrderedDict()
 
-    def _vertices(self, used: np.ndarray):
-        """A vertex buffer of the static vertices ``used`` (a layer's), in that order."""
-        m = self.static.mesh
-        vbo = gpu.types.GPUVertBuf(self._format, len(used))
-        for name, values in (("pos", m.positions), ("nor", m.attributes["normal"]), ("uv", m.attributes["uv"])):
-            vbo.attr_fill(name, np.asarray(values[used], np.float32))
-        return vbo
+    def plan(self, key, corners, now: bool = False) -> Future:
+        """The future of the cell's plan (queued on the background thread; ``now``: made here
+        unless it is already being made)."""
+        future = self.plans.get(key)
+        if future is None or (now and future.cancel()):
+            if now:
+                future = Future()
+                future.set_result(self._plan(corners))
+            else:
+                self.points.prefetch(corners)
+                future = self.cache.background(self._plan, corners)
+            self.plans[key] = future
+            while len(self.plans) > _PLANS_KEPT:
+                self.plans.popitem(last=False)[1].cancel()
+        self.plans.move_to_end(key)
+        return future
 
-    def path(self) -> "CpuPath":
-        return CpuPath(self)
-
-    def cell(self, cell) -> CpuCell:
-        """The draw data of the eye's cell: shared with a viewport already in it, else made."""
-        ready = self._cells.get(cell.cell)
-        if ready is None:
-            ready = self._prepare(cell)
-            self._cells[cell.cell] = ready
-            self.cells_prepared += 1
-        return ready
-
-    def plan_ahead(self, key):
-        """Plan the cell ``key`` (the one an eye heads into) in the background: its corners
-        projected and its triangles sorted out, so that entering it costs only the upload."""
-        if key is None or key in self._planned:
-            return
-        corners = self.cache.grid.corners(key)
-        self.points.prefetch(corners)
-        self._planned[key] = self.cache.background(self._plan, corners)
-        while len(self._planned) > _PLANS_KEPT:
-            self._planned.popitem(last=False)[1].cancel()
+    def upload(self, key, plan) -> list:
+        """The cell's pieces on the GPU: (layer, corner texture, [(batch, surface)]) per layer."""
+        pieces = self.uploads.get(key)
+        if pieces is None:
+            pieces = self.uploads[key] = [self._upload(*p) for p in plan]
+            while len(self.uploads) > _UPLOADS_KEPT:
+                self.uploads.popitem(last=False)
+        self.uploads.move_to_end(key)
+        return pieces
 
     def close(self):
-        for future in self._planned.values():
+        for future in self.plans.values():
             future.cancel()
-        self._planned.clear()
+        self.plans.clear()
+        self.uploads.clear()
 
-    def _prepare(self, cell) -> CpuCell:
-        future = self._planned.pop(cell.cell, None)
-        if future is not None and not future.cancel():
-            plan = future.result()  # planned ahead (or being planned now)
-        else:
-            plan = self._plan(cell.corners)
-        T = self.static.mesh.triangles
-        layers = []
-        for layer, texels, keep, used in plan:
-            params = gpu.types.GPUUniformBuf(gpu.types.Buffer("FLOAT", BLEND_PARAMS.floats,
-                                                              np.zeros(BLEND_PARAMS.floats, np.float32)))
-            vbo = self._vertices(used)  # row k of the corners texture is the layer's vertex k
-            remap = np.full(len(self.static.mesh.positions), -1, np.int64)
-            remap[used] = np.arange(len(used))
-            batches = []
-            for g, sl in self.static.group_slices():
-                tris = remap[T[sl][keep[sl]]]
-                if len(tris):
-                    ibo = gpu.types.GPUIndexBuf(type="TRIS", seq=tris.astype(np.int32))
-                    batches.append((gpu.types.GPUBatch(type="TRIS", buf=vbo, elem=ibo), self.static.surfaces[g]))
-            layers.append((layer, row_texture(texels), params, batches))
-        return CpuCell(cell.cell, layers)
+    def _upload(self, layer, texels, keep, used):
+        m = self.geometry.mesh
+        vbo = gpu.types.GPUVertBuf(self._format, len(used))  # row k of the corners texture is vertex used[k]
+        for name, values in (("pos", m.positions), ("nor", m.attributes["normal"]), ("uv", m.attributes["uv"])):
+            vbo.attr_fill(name, np.asarray(values[used], np.float32))
+        remap = np.full(len(m.positions), -1, np.int64)
+        remap[used] = np.arange(len(used))
+        batches = []
+        for g, sl in self.geometry.group_slices():
+            tris = remap[m.triangles[sl][keep[sl]]]
+            if len(tris):
+                ibo = gpu.types.GPUIndexBuf(type="TRIS", seq=tris.astype(np.int32))
+                batches.append((gpu.types.GPUBatch(type="TRIS", buf=vbo, elem=ibo), self.geometry.surfaces[g]))
+        return layer, row_texture(texels), batches
 
     def _plan(self, corners) -> list[tuple]:
-        """What a cell draws, per layer: (corner projections, triangles kept). numpy only, so
-        that it can run in the background."""
+        """What a cell draws of this part, per layer: (layer, corner projections, triangles
+        kept, the vertices they use)."""
         by_index = {i: self.points.at(i) for i in dict.fromkeys(corners.tolist())}
         locations = self.cache.grid.locations()
         layers = sorted({p.layer for ps in by_index.values() for p in ps}, key=lambda l: (len(l), l))
+        T = self.geometry.mesh.triangles
+        if not layers or len(T) == 0:
+            return []
         # The blend at the cell's centre: a triangle whose vertices show different images of
         # themselves there is torn even where no single corner sees all three.
         centre = {p.layer: p for p in self.points.morph(locations[corners].mean(axis=0))}
-        T = self.static.mesh.triangles
         plan = []
         for layer in layers:
             per_corner = []
-            seen = np.zeros(len(self.static.mesh.positions), bool)
+            seen = np.zeros(len(self.geometry.mesh.positions), bool)
             torn = straddling(T, centre[layer].pixel) if layer in centre else np.zeros(len(T), bool)
             for index in corners.tolist():
                 p = next((q.dense() for q in by_index[index] if q.layer == layer), None)
@@ -159,6 +151,80 @@ class CpuScene:
         return plan
 
 
+class CpuScene:
+    """What every viewport of the CPU path shares (see the module docstring)."""
+
+    name = "CPU"
+    description = "CPU: static once per cell, moving each frame"
+
+    def __init__(self, cache, static: dict, moving: dict[str, Geometry]):
+        self.cache = cache
+        self.moving = dict(moving)
+        self._format = gpu.types.GPUVertFormat()
+        for name, width in (("pos", 3), ("nor", 3), ("uv", 2)):
+            self._format.attr_add(id=name, comp_type="F32", len=width, fetch_mode="FLOAT")
+        self.parts: dict = {}
+        self.generation = 0  # changes whenever a part is added or removed
+        for key, geometry in static.items():
+            self.add_static(key, geometry)
+        self.cells_prepared = 0  # cells uploaded for a part (each a cell change's cost)
+
+    def add_static(self, key, geometry: Geometry):
+        """Add (or replace) a static part; its cells are planned when an eye needs them."""
+        self.remove_static(key)
+        self.parts[key] = CpuPart(self.cache, geometry, self._format)
+        self.generation += 1
+
+    def remove_static(self, key):
+        part = self.parts.pop(key, None)
+        if part is not None:
+            part.close()
+            self.generation += 1
+
+    def set_moving(self, name, geometry: Geometry):
+        self.moving[name] = geometry
+
+    def remove_moving(self, name):
+        self.moving.pop(name, None)
+
+    def path(self) -> "CpuPath":
+        return CpuPath(self)
+
+    def cell(self, cell, wait: bool) -> CpuCell:
+        """The eye's cell from every part whose plan of it is ready (``wait``: every part)."""
+        corners = self.cache.grid.corners(cell.cell)
+        pieces, drawn, uploaded = [], [], False
+        for key, part in self.parts.items():
+            future = part.plan(cell.cell, corners, now=wait)
+            if future.done() or wait:
+                uploaded |= cell.cell not in part.uploads
+                pieces += part.upload(cell.cell, future.result())
+                drawn.append(key)
+        params = {}
+        for layer, _, _ in pieces:
+            if layer not in params:
+                params[layer] = gpu.types.GPUUniformBuf(gpu.types.Buffer("FLOAT", BLEND_PARAMS.floats,
+                                                                         np.zeros(BLEND_PARAMS.floats, np.float32)))
+        self.cells_prepared += uploaded
+        return CpuCell(cell.cell, self.generation, pieces, frozenset(drawn), len(drawn) == len(self.parts), params)
+
+    def plan_ahead(self, key):
+        """Plan the cell ``key`` (the one an eye heads into) in the background: its corners
+        projected and its triangles sorted out, so that entering it costs only the upload."""
+        if key is not None:
+            corners = self.cache.grid.corners(key)
+            for part in self.parts.values():
+                part.plan(key, corners)
+
+    def pending(self) -> bool:
+        """Whether a part's plan of some cell is still being made."""
+        return any(not f.done() for part in self.parts.values() for f in part.plans.values())
+
+    def close(self):
+        for part in self.parts.values():
+            part.close()
+
+
 class CpuPath:
     """One viewport's CPU path."""
 
@@ -167,23 +233,36 @@ class CpuPath:
         self._cell: CpuCell | None = None
         self._last_eye = None
 
-    def update(self, eye, objects) -> list[DrawItem]:
-        """What to draw for ``eye``; ``objects`` maps names to objects (moving ones' matrices)."""
+    def update(self, eye, objects, wait: bool = True) -> list[DrawItem]:
+        """What to draw for ``eye``; ``objects`` maps names to objects (moving ones' matrices).
+        ``wait``: prepare the eye's cell now if it is not ready (an offscreen render); else
+        (the viewport) keep drawing the cell drawn before until it is."""
         scene, cache = self.scene, self.scene.cache
         eye = np.asarray(eye, np.float64)
         cell = cache.locate(eye)
-        if self._cell is None or self._cell.key != cell.cell:
-            self._cell = scene.cell(cell)
-            cache.prefetch(cache.neighbours(cell))  # loaded from disk in the background
+        now = self._cell
+        if now is None or now.key != cell.cell or now.generation != scene.generation or not now.complete:
+            ready = scene.cell(cell, wait)
+            # Another cell, not yet whole: the one drawn so far stands in.
+            if ready.complete or now is None or now.key == cell.cell or now.generation != scene.generation:
+                if now is None or now.key != cell.cell:
+                    cache.prefetch(cache.neighbours(cell))  # loaded from disk in the background
+                self._cell = ready
         if self._last_eye is not None:
             scene.plan_ahead(cache.grid.ahead(eye, eye - self._last_eye))
         self._last_eye = eye
-        items = self._cell.items(cache, cell, eye)
+        drawn = self._cell
+        where = cell if drawn.key == cell.cell else cache.grid.locate_in(drawn.key, eye)
+        items = drawn.items(cache, where, eye)
         for name, geometry in scene.moving.items():
             ob = objects.get(name)
             if ob is not None:
                 items += _moving_items(cache, geometry, eye, np.array(ob.matrix_world))
         return items
+
+    def draws(self, key) -> bool:
+        """Whether this viewport draws the static part ``key`` now."""
+        return self._cell is not None and key in self._cell.parts
 
 
 def _moving_items(cache, geometry: Geometry, eye, matrix_world) -> list[DrawItem]:

@@ -111,11 +111,12 @@ class GpuScene:
     name = "GPU"
     description = "GPU: every vertex morphed each frame"
 
-    def __init__(self, cache, static: Geometry, moving: dict[str, Geometry]):
+    def __init__(self, cache, static: dict, moving: dict[str, Geometry]):
         self.cache = cache
         self.locations = GpuLocations(cache, cache.resident)
-        self.static = GpuMesh.upload(static)
+        self.static = {key: GpuMesh.upload(g) for key, g in static.items()}  # one part per static object
         self.moving = {name: GpuMesh.upload(g) for name, g in moving.items()}
+        self.generation = 0
         self._cells = weakref.WeakValueDictionary()  # cell -> GpuCell, while a viewport draws it
         self.cells_prepared = 0  # cells made ready to draw (each a cell change's cost)
         self.prefetched = None  # the future of the latest cell's neighbours' data
@@ -124,6 +125,24 @@ class GpuScene:
 
     def path(self) -> "GpuPath":
         return GpuPath(self)
+
+    def add_static(self, key, geometry: Geometry):
+        """Add (or replace) a static part: uploaded, and morphed from the next frame on."""
+        self.static[key] = GpuMesh.upload(geometry)
+        self.generation += 1
+
+    def remove_static(self, key):
+        if self.static.pop(key, None) is not None:
+            self.generation += 1
+
+    def set_moving(self, name, geometry: Geometry):
+        self.moving[name] = GpuMesh.upload(geometry)
+
+    def remove_moving(self, name):
+        self.moving.pop(name, None)
+
+    def pending(self) -> bool:
+        return False  # nothing is prepared in the background but location data
 
     def cell(self, cell) -> GpuCell:
         ready = self._cells.get(cell.cell)
@@ -175,16 +194,20 @@ class GpuPath:
         self.scene = scene
         self._cell: GpuCell | None = None
 
-    def update(self, eye, objects) -> list[DrawItem]:
-        """What to draw for ``eye``; ``objects`` maps names to objects (moving ones' matrices)."""
+    def update(self, eye, objects, wait: bool = True) -> list[DrawItem]:
+        """What to draw for ``eye``; ``objects`` maps names to objects (moving ones' matrices).
+        A cell's textures are made on entry (``wait`` is the CPU path's)."""
         scene = self.scene
         eye = np.asarray(eye, np.float64)
         cell = scene.cache.locate(eye)
         if self._cell is None or self._cell.key != cell.cell:
             self._cell = scene.cell(cell)
-        meshes = [(scene.static, np.eye(4))]
+        meshes = [(gmesh, np.eye(4)) for gmesh in scene.static.values()]
         for name, gmesh in scene.moving.items():
             ob = objects.get(name)
             if ob is not None:
                 meshes.append((gmesh, np.array(ob.matrix_world)))
         return scene.morph(self._cell, cell, eye, meshes)
+
+    def draws(self, key) -> bool:
+        return key in self.scene.static

@@ -1,0 +1,95 @@
+"""Where reflected rays pass: the union, over a cache's sampling locations, of the space their
+ray octrees hold seeds in, as a voxel grid over the scene box; and the triangles it culls.
+
+A point whose leaf is empty at a location finds no seed there and projects nowhere (the
+octree's tubes cover every point among the map's rays, octree.py), so a point in an empty
+voxel at every location is shown by no mirror to any eye in the sampling volume: the CPU path
+draws a triangle only where a corner sees all three vertices, the GPU path only where the
+compute morph finds them. A triangle is culled when all three vertices lie in voxels whose
+neighbourhood (one voxel around) is empty, and it is no wider than a voxel, so it lies inside
+that neighbourhood; wider triangles are kept (refinement splits them where a mirror shows them).
+
+Voxels: RESOLUTION per side of the scene box, x fastest in ``voxels.ravel()`` order of [x, y, z]
+indexing; a leaf deeper than the grid marks its whole voxel, a shallower one its whole block.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+# Voxels per side: a 10 m scene box in 16 cm voxels, 262,144 of them (256 kB as bytes); the
+# octree's fixed depth is 5 (32 per side), so its crowded leaves are finer than this already.
+LEVEL = 6
+RESOLUTION = 2 ** LEVEL
+_OCTANTS = np.array([[o & 1, (o >> 1) & 1, (o >> 2) & 1] for o in range(8)], np.int64)
+
+
+def occupied(octree) -> np.ndarray:
+    """(R, R, R) bool: the voxels some non-empty leaf of ``octree`` touches."""
+    grid = np.zeros((RESOLUTION,) * 3, bool)
+    nodes, ijk = np.zeros(1, np.int64), np.zeros((1, 3), np.int64)
+    full = np.zeros((0, 3), np.int64)  # blocks of non-empty leaves above this depth, at this depth
+    node = octree.node.astype(np.int64)
+    for depth in range(LEVEL + 1):
+        code = node[nodes]
+        if depth == LEVEL:  # a subtree below the grid's depth marks its voxel whole
+            full = np.concatenate([full, ijk[code != -1]])
+            break
+        full = np.concatenate([full, ijk[code <= -2]])
+        inner = code >= 0
+        nodes = (code[inner][:, None] + np.arange(8)).ravel()
+        ijk = (ijk[inner][:, None] * 2 + _OCTANTS).reshape(-1, 3)
+        full = (full[:, None] * 2 + _OCTANTS).reshape(-1, 3)
+    grid[full[:, 0], full[:, 1], full[:, 2]] = True
+    return grid
+
+
+@dataclass(frozen=True)
+class Reach:
+    """The voxels of the scene box (lo, hi) that reflected rays pass through at some location."""
+
+    lo: np.ndarray
+    hi: np.ndarray
+    voxels: np.ndarray  # (R, R, R) bool
+
+    @classmethod
+    def of(cls, box, octrees) -> "Reach":
+        voxels = np.zeros((RESOLUTION,) * 3, bool)
+        for octree in octrees:
+            voxels |= occupied(octree)
+        return cls(np.asarray(box[0], np.float64), np.asarray(box[1], np.float64), voxels)
+
+    @property
+    def share(self) -> float:
+        """The share of the scene box reflected rays pass through."""
+        return float(self.voxels.mean())
+
+    def shown(self, positions: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+        """(m,) bool: the triangles a mirror may show (see the module docstring)."""
+        size = (self.hi - self.lo) / RESOLUTION
+        near = _dilated(self.voxels)
+        f = (np.asarray(positions, np.float64) - self.lo) / size
+        # A vertex beyond the box by more than a voxel is among no rays (they end at the box).
+        inside = ((f >= -1) & (f < RESOLUTION + 1)).all(axis=1)
+        v = np.clip(np.floor(f).astype(np.int64), 0, RESOLUTION - 1)
+        reached = inside & near[v[:, 0], v[:, 1], v[:, 2]]
+        T = np.asarray(triangles, np.int64)
+        corners = f[T]
+        wide = (corners.max(axis=1) - corners.min(axis=1) > 1).any(axis=1)
+        return reached[T].any(axis=1) | wide
+
+
+def _dilated(voxels: np.ndarray) -> np.ndarray:
+    """Each voxel or any of its 26 neighbours set."""
+    out = voxels.copy()
+    for axis in range(3):
+        grown = out.copy()
+        lo = [slice(None)] * 3
+        hi = [slice(None)] * 3
+        lo[axis], hi[axis] = slice(1, None), slice(None, -1)
+        grown[tuple(lo)] |= out[tuple(hi)]
+        grown[tuple(hi)] |= out[tuple(lo)]
+        out = grown
+    return out

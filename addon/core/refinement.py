@@ -1,0 +1,128 @@
+"""Static objects made ready for reflection, once per object and cache: culled to what a mirror
+may show (reach.py), refined where a mirror bends them (subdivision.py), and kept in the cache
+folder (derived.py), keyed by the object's world-space triangles and the cache.
+
+Refinement judges an edge from the sampling grid's middle and its corners (what any eye in the
+volume may see). An item of kind "refined" holds the refined positions (float64: they are
+projected), normals and UVs (float32: they are only drawn), triangles and their surface groups;
+its meta record says how many of the object's triangles were culled.
+"""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import cacheschema as schema
+from .cacheschema import Int
+from .derived import Derived, key_of
+from .reach import RESOLUTION, Reach
+from .subdivision import MAX_SLOTS, ReflectedMesh, map_views, subdivide
+
+# Refinement stops at this share of the scene box diagonal: footprints vanish at caustics.
+MIN_EDGE_SHARE = 5e-4
+# An edge no mirror shows is split down to this share of the diagonal (subdivide's max_edge).
+MAX_EDGE_SHARE = 1 / 48
+# Refinement projects every new vertex at each probe in every layer: with more layers than this
+# (a mirror cut into many charts) the probes are the grid's middle and two opposite corners,
+# not the middle and all eight.
+MANY_LAYERS = 8
+# What an item's key covers besides its inputs: change it when refinement changes its answer.
+_RECIPE = ("refined", 1, MIN_EDGE_SHARE, MAX_EDGE_SHARE, MANY_LAYERS, MAX_SLOTS)
+_META = {"triangles": Int(), "culled": Int()}
+
+
+@dataclass
+class Refined:
+    """An object's refined triangles and how many of its own were culled."""
+
+    mesh: ReflectedMesh
+    triangles: int  # the object's, before culling and refinement
+    culled: int
+    reused: bool  # from the derived store
+
+
+def refine(cache, mesh: ReflectedMesh, owner: np.ndarray | None = None) -> ReflectedMesh:
+    """Split triangles until every edge spans a few rays where a mirror shows it, judged from
+    the sampling grid's middle and its corners. ``owner``: per vertex, the reflector it lies on
+    (-1 for none; a mirror's own points are no reflection of it)."""
+    if len(mesh.triangles) == 0:
+        return mesh
+    g = cache.grid
+    n = np.asarray(g.shape) - 1
+    layers = cache.layers
+    corners = [(0, 0, 0), (1, 1, 1)] if len(layers) > MANY_LAYERS else list(np.ndindex(2, 2, 2))
+    probes = sorted({int(g.index(n // 2))} | {int(g.index(n * np.array(c))) for c in corners})
+    attributes = dict(mesh.attributes)
+    attributes["owner"] = np.full((len(mesh.positions), 1), -1.0) if owner is None else \
+        np.asarray(owner, np.float64).reshape(-1, 1)
+
+    def views(points, attrs):
+        # A midpoint's owner is its edge's: both ends on one reflector, or -1 with -1.
+        who = np.rint(attrs["owner"][:, 0]).astype(np.int64)
+        return map_views(cache.project_at(points, probes, who), layers, len(points))
+
+    diagonal = float(np.linalg.norm(cache.box[1] - cache.box[0]))
+    fine = subdivide(ReflectedMesh(mesh.positions, mesh.triangles, attributes, mesh.labels), views,
+                     max_edge=diagonal * MAX_EDGE_SHARE, min_edge=diagonal * MIN_EDGE_SHARE)
+    del fine.attributes["owner"]
+    return fine
+
+
+class Refinements:
+    """The static objects of one cache, refined and kept (see the module docstring)."""
+
+    def __init__(self, cache):
+        self.cache = cache
+        self.store = Derived(cache.folder)
+        self._reach: Reach | None = None
+        self._lock = threading.Lock()  # objects are refined in parallel; the reach grid is made once
+
+    @property
+    def reach(self) -> Reach:
+        """The cache's reach grid: kept beside it, else made from every location's octree."""
+        with self._lock:
+            if self._reach is None:
+                key = key_of("reach", RESOLUTION, self.cache.inputs_hash)
+                kept = self.store.load("reach", key, schema.REACH, {"R": RESOLUTION})
+                if kept is not None:
+                    self._reach = Reach(*self.cache.box, kept[0]["voxels"].astype(bool))
+                else:
+                    octrees = (self.cache.location(i).octree for i in range(self.cache.grid.count))
+                    self._reach = Reach.of(self.cache.box, octrees)
+                    self.store.save("reach", key, {"voxels": self._reach.voxels.astype(np.uint8)})
+            return self._reach
+
+    def get(self, mesh: ReflectedMesh, groups: int) -> Refined:
+        """One object's triangles (world space, labels < ``groups``), culled and refined."""
+        key = key_of(*_RECIPE, self.cache.inputs_hash, groups, mesh.positions, mesh.triangles,
+                     mesh.attributes["normal"], mesh.attributes["uv"], mesh.labels)
+        kept = self.store.load("refined", key, schema.REFINED, {"G": max(groups, 1)}, _META)
+        if kept is not None:
+            a, meta = kept
+            fine = ReflectedMesh(a["positions"], a["triangles"].astype(np.int64),
+                                 {"normal": a["normal"], "uv": a["uv"]}, a["labels"].astype(np.int64))
+            return Refined(fine, meta["triangles"], meta["culled"], True)
+        shown = self.reach.shown(mesh.positions, mesh.triangles) if len(mesh.triangles) else np.zeros(0, bool)
+        fine = refine(self.cache, _subset(mesh, shown))
+        # As kept: normals and UVs are only drawn (float32), positions are projected.
+        fine = ReflectedMesh(np.asarray(fine.positions, np.float64), fine.triangles,
+                             {k: np.asarray(fine.attributes[k], np.float32) for k in ("normal", "uv")}, fine.labels)
+        culled = int((~shown).sum())
+        self.store.save("refined", key, {
+            "positions": fine.positions, "normal": fine.attributes["normal"], "uv": fine.attributes["uv"],
+            "triangles": np.asarray(fine.triangles, np.int32), "labels": np.asarray(fine.labels, np.int32)},
+            {"triangles": len(mesh.triangles), "culled": culled})
+        return Refined(fine, len(mesh.triangles), culled, False)
+
+
+def _subset(mesh: ReflectedMesh, keep: np.ndarray) -> ReflectedMesh:
+    """The triangles ``keep`` and the vertices they use."""
+    if keep.all():
+        return mesh
+    T = mesh.triangles[keep]
+    used, inverse = np.unique(T, return_inverse=True)
+    return ReflectedMesh(mesh.positions[used], inverse.reshape(-1, 3),
+                         {k: v[used] for k, v in mesh.attributes.items()}, mesh.labels[keep])

@@ -1,0 +1,134 @@
+"""Editing a scene while its reflections are live touches only what was edited: a moved static
+object is drawn as moving until it settles, then static again (the others untouched); objects
+added or deleted come and go alone; an eye entering a cell not prepared yet keeps the cell it
+was in until the new one is ready, instead of waiting for it."""
+
+import time
+
+import numpy as np
+import pytest
+
+from blender_support import add_camera, add_sphere, add_volume, bpy_ready, material, red
+
+BALL = ((1.6, -1.5, 0.6), 0.2)
+SIZE = (256, 256)
+
+
+@pytest.fixture(scope="module")
+def edit_scene(tmp_path_factory):
+    """The sphere mirror, a red ball and a grey floor; two cells along x, the camera in the first."""
+    bpy = bpy_ready()
+    mirror = add_sphere(bpy, "Mirror", (0, 0, 0), 1.0, (0.9, 0.9, 0.9, 1), 128, 64)
+    mirror.reflmorph.reflector = True
+    add_sphere(bpy, "Ball", *BALL, (1, 0, 0, 1), 48, 24)
+    bpy.ops.mesh.primitive_plane_add(size=8.0, location=(0, 0, -1.05))
+    bpy.context.active_object.data.materials.append(material(bpy, "grey", (0.5, 0.5, 0.5, 1)))
+    add_camera(bpy, (4.75, 0.0, 0.4), (0, 0, 0))
+    add_volume(bpy, (5.0, 0.0, 0.4), 0.25, (3, 2, 2)).scale = (0.5, 0.25, 0.25)
+    bpy.context.scene.reflmorph.ray_map = 128
+    path = tmp_path_factory.mktemp("edits") / "edits.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    assert bpy.ops.reflmorph.build_cache() == {"FINISHED"}
+    return path
+
+
+def _open(path):
+    bpy = bpy_ready()
+    bpy.ops.wm.open_mainfile(filepath=str(path))
+    from addon.blender import scene as scn
+
+    return bpy, scn.open_current_cache(bpy.context)
+
+
+def _frame(bpy, cache, view):
+    from addon.blender.render import render_camera
+
+    return render_camera(bpy.context, cache, size=SIZE, view=view).colour
+
+
+def _settle(bpy, view, timeout=120.0):
+    """Poll as the live overlay does, past the settling time, until no work remains."""
+    from addon.blender.view import SETTLE_SECONDS
+
+    later = time.monotonic() + SETTLE_SECONDS + 1
+    deadline = time.monotonic() + timeout
+    while view.poll(bpy.context, now=later):
+        assert time.monotonic() < deadline
+        view.cache.wait_background(timeout)
+        _frame(bpy, view.cache, view)  # a viewport draws the settled part
+        time.sleep(0.05)
+
+
+def _differs(a, b) -> float:
+    return float((np.abs(a - b).max(axis=2) > 1e-3).mean())
+
+
+@pytest.mark.parametrize("path", ["CPU", "GPU"])
+def test_a_moved_static_object_is_drawn_moving_then_static_again(edit_scene, path):
+    bpy, cache = _open(edit_scene)
+    from addon.blender.view import ReflectionView
+
+    view = ReflectionView(bpy.context, cache, path=path)
+    before = _frame(bpy, cache, view)
+    floor = view.static["Plane"]
+    floor_part = view.scene.parts["Plane"] if path == "CPU" else view.scene.static["Plane"]
+    ball = bpy.context.scene.objects["Ball"]
+    ball.location.y += 0.4
+    bpy.context.view_layer.update()
+    view.edit(bpy.context, {"Ball": False})
+    assert "Ball" not in view.static and "Ball" in view.scene.moving  # drawn as moving meanwhile
+    moved = ReflectionView(bpy.context, cache, path=path)
+    truth = _frame(bpy, cache, moved)
+    dragging = _frame(bpy, cache, view)
+    assert _differs(before, truth) > 1e-3  # the ball's reflection did move
+    # While it moves, its refined triangles follow its matrix: the image of a fresh view.
+    assert red(dragging).sum() > 30 and _differs(dragging, truth) < 2e-3
+    _settle(bpy, view)
+    assert "Ball" in view.static and "Ball" not in view.scene.moving
+    assert _differs(_frame(bpy, cache, view), truth) < 1e-3
+    # The floor was not touched: its refinement and its projections are the ones made before.
+    assert view.static["Plane"] is floor
+    assert (view.scene.parts["Plane"] if path == "CPU" else view.scene.static["Plane"]) is floor_part
+
+
+def test_objects_added_and_deleted_come_and_go_alone(edit_scene):
+    bpy, cache = _open(edit_scene)
+    from addon.blender.view import ReflectionView
+
+    view = ReflectionView(bpy.context, cache, path="CPU")
+    floor_part = view.scene.parts["Plane"]
+    bpy.data.objects.remove(bpy.context.scene.objects["Ball"])
+    bpy.context.view_layer.update()
+    view.sync(bpy.context)
+    assert "Ball" not in view.static and "Ball" not in view.scene.parts
+    assert red(_frame(bpy, cache, view)).sum() == 0
+    add_sphere(bpy, "Ball 2", *BALL, (1, 0, 0, 1), 48, 24)
+    bpy.context.view_layer.update()
+    view.sync(bpy.context)
+    _settle(bpy, view)
+    assert "Ball 2" in view.static and view.scene.parts["Plane"] is floor_part
+    fresh = ReflectionView(bpy.context, cache, path="CPU")
+    assert fresh.refined["Ball 2"].reused  # kept beside the cache by the first view
+    assert _differs(_frame(bpy, cache, view), _frame(bpy, cache, fresh)) < 1e-3
+
+
+def test_an_unprepared_cell_does_not_hold_the_frame(edit_scene):
+    """CPU path, a viewport (no waiting): the first frame draws what is ready; a jump into the
+    next cell keeps drawing the first cell until the new one is planned in the background."""
+    bpy, cache = _open(edit_scene)
+    from addon.blender.view import ReflectionView
+
+    view = ReflectionView(bpy.context, cache, path="CPU")
+    objects = bpy.context.scene.objects
+    here, there = np.array([4.75, 0.0, 0.4]), np.array([5.3, 0.0, 0.4])
+    first = view.items(here, objects, "viewport", wait=False)
+    path = view.viewport("viewport")
+    cache.wait_background(120)
+    ready = view.items(here, objects, "viewport", wait=False)
+    assert path._cell.complete and len(ready) >= len(first) and len(ready) > 0
+    jumped = view.items(there, objects, "viewport", wait=False)
+    assert path._cell.key == cache.locate(here).cell  # the old cell stands in
+    assert len(jumped) == len(ready)
+    cache.wait_background(120)
+    view.items(there, objects, "viewport", wait=False)
+    assert path._cell.key == cache.locate(there).cell and path._cell.complete

@@ -1,0 +1,126 @@
+"""Static objects made ready once per cache: culled by the reach grid (never a triangle a mirror
+shows), refined, kept beside the cache and reused; a damaged kept file is made again."""
+
+import json
+
+import numpy as np
+import pytest
+
+from addon.core import BuildSettings, build_cache, cachefile
+from addon.core.primitives import quad
+from addon.core.derived import FOLDER
+from addon.core.reach import RESOLUTION, Reach, occupied
+from addon.core.refinement import Refinements, refine
+from addon.core.subdivision import ReflectedMesh
+
+
+def _triangles(lo, hi, n, size, seed=0):
+    """n small random triangles in the box lo..hi, as one mesh."""
+    rng = np.random.default_rng(seed)
+    centres = rng.uniform(lo, hi, (n, 1, 3))
+    P = (centres + rng.uniform(-size, size, (n, 3, 3))).reshape(-1, 3)
+    T = np.arange(3 * n).reshape(-1, 3)
+    return ReflectedMesh(P, T, {"normal": np.tile([0.0, 0.0, 1.0], (len(P), 1)), "uv": np.zeros((len(P), 2))})
+
+
+@pytest.fixture(scope="module")
+def small_mirror_cache(tmp_path_factory, sphere_scene):
+    """A 2 x 2 plane mirror facing the sphere scene's grid: most of the box sees no mirror."""
+    mirror = quad([0.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0], name="wall")
+    return build_cache([mirror], [], sphere_scene.grid(), BuildSettings(ray_map=128),
+                       tmp_path_factory.mktemp("c") / "wall.reflmorph", box=sphere_scene.box)
+
+
+@pytest.mark.parametrize("mirror", ["sphere", "small plane"])
+def test_reach_culls_no_triangle_any_location_shows(sphere_cache, small_mirror_cache, mirror):
+    cache = sphere_cache if mirror == "sphere" else small_mirror_cache
+    lo, hi = cache.box
+    mesh = _triangles(lo, hi, 20_000, 0.02)
+    reach = Reach.of(cache.box, (cache.location(i).octree for i in range(cache.grid.count)))
+    shown = reach.shown(mesh.positions, mesh.triangles)
+    seen = np.zeros(len(mesh.positions), bool)
+    for i in range(cache.grid.count):
+        for p in cache.project(mesh.positions, i):
+            seen |= p.valid
+    visible = seen[mesh.triangles].any(axis=1)
+    assert visible.sum() > 500
+    assert shown[visible].all()  # conservative: nothing a location shows is culled
+    if mirror == "sphere":
+        assert visible.mean() > 0.9  # a sphere shows almost all of its box: nothing to cull
+    else:
+        # The small mirror shows a frustum of the box: most of the rest is culled.
+        assert visible.mean() < 0.2 and (~shown).mean() > 0.4, ((~shown).mean(), visible.mean())
+
+
+def test_a_leaf_marks_its_voxels(sphere_cache):
+    octree = sphere_cache.location(0).octree
+    voxels = occupied(octree)
+    assert voxels.shape == (RESOLUTION,) * 3 and voxels.any()
+    # Every seed's start lies in a marked voxel (the mirror, where every reflected ray starts).
+    projector = sphere_cache.location(0)
+    starts = projector.seed_table[:3].T.astype(np.float64)
+    f = np.floor((starts - octree.lo) / (octree.hi - octree.lo) * RESOLUTION).astype(int)
+    f = np.clip(f, 0, RESOLUTION - 1)
+    assert voxels[f[:, 0], f[:, 1], f[:, 2]].mean() > 0.99
+
+
+def test_refinement_kept_and_reused(small_mirror_cache):
+    cache = small_mirror_cache
+    lo, hi = cache.box
+    floor = _triangles(lo, hi, 500, 0.08, seed=1)
+    first = Refinements(cache).get(floor, 1)
+    again = Refinements(cache).get(floor, 1)  # a new session: from the cache folder
+    assert not first.reused and again.reused
+    assert first.culled == again.culled > 0
+    for a, b in ((first.mesh.positions, again.mesh.positions), (first.mesh.triangles, again.mesh.triangles),
+                 (first.mesh.attributes["normal"], again.mesh.attributes["normal"]), (first.mesh.labels, again.mesh.labels)):
+        assert a.dtype == b.dtype and np.array_equal(a, b)
+    # Refinement split what the mirror shows: more triangles than the ones kept from culling.
+    assert len(first.mesh.triangles) > 500 - first.culled
+    moved = ReflectedMesh(floor.positions + [0.0, 0.0, 0.01], floor.triangles, floor.attributes)
+    assert not Refinements(cache).get(moved, 1).reused  # keyed by the geometry
+
+
+def test_refine_of_the_kept_triangles_is_the_same_as_refining_all(sphere_cache):
+    """Culling drops only triangles no view shows: refining after it gives what refining
+    everything gives, less the culled triangles' own."""
+    cache = sphere_cache
+    lo, hi = cache.box
+    mesh = _triangles(lo, hi, 300, 0.05, seed=3)
+    done = Refinements(cache).get(mesh, 1)
+    full = refine(cache, mesh)
+    assert len(done.mesh.triangles) == len(full.triangles) - done.culled
+
+
+@pytest.mark.parametrize("damage", ["truncated", "garbage", "labels", "indices", "nan", "other key"])
+def test_a_damaged_kept_refinement_is_made_again(sphere_cache, damage, capsys):
+    cache = sphere_cache
+    lo, hi = cache.box
+    mesh = _triangles(lo, hi, 200, 0.2, seed=2)
+    first = Refinements(cache).get(mesh, 1)
+    path = max((cache.folder / FOLDER).glob("refined_*.npz"), key=lambda p: p.stat().st_mtime_ns)
+    if damage == "truncated":
+        path.write_bytes(path.read_bytes()[:-100])
+    elif damage == "garbage":
+        path.write_bytes(b"\x00" * path.stat().st_size)
+    else:
+        # A well-formed file with wrong values: the checks, not the zip reader, must refuse it.
+        with np.load(path) as z:
+            arrays = {k: z[k] for k in z.files if k != "meta"}
+            meta = json.loads(str(z["meta"]))
+        if damage == "labels":
+            arrays["labels"][-1] = 7
+        elif damage == "indices":
+            arrays["triangles"][0, 0] = len(arrays["positions"])
+        elif damage == "nan":
+            arrays["positions"][0, 0] = np.nan
+        else:
+            meta["key"] = "0" * 64
+        cachefile.write_location(path, arrays, meta)
+    capsys.readouterr()
+    again = Refinements(cache).get(mesh, 1)
+    assert not again.reused
+    assert np.array_equal(again.mesh.triangles, first.mesh.triangles)
+    out = capsys.readouterr().out
+    assert "is computed again" in out and out.count("\n") == 1, out
+    assert Refinements(cache).get(mesh, 1).reused  # written again, whole
