@@ -8,6 +8,7 @@ import contextlib
 import sys
 import tempfile
 import time
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -66,15 +67,41 @@ class _Frame:
         self.offscreen = gpu.types.GPUOffScreen(*FRAME, format="RGBA32F")
         self._pixel = np.zeros(4, np.float32)
 
-    def __call__(self, eye, viewport=None):
-        """(CPU seconds to submit, total seconds with the GPU done)."""
+    def __call__(self, eye, viewport=None, wait=True):
+        """(CPU seconds to submit, total seconds with the GPU done); ``wait=False``: as the
+        viewport draws (a cell not ready is not waited for)."""
         t = time.perf_counter()
         with self.offscreen.bind():
-            self.view.draw(self.view_proj, FRAME, np.asarray(eye), self.objects, viewport=viewport)
+            self.view.draw(self.view_proj, FRAME, np.asarray(eye), self.objects, viewport=viewport, wait=wait)
             submitted = time.perf_counter()
             fb = self.gpu.state.active_framebuffer_get()
             fb.read_color(0, 0, 1, 1, 4, 0, "FLOAT", data=self.gpu.types.Buffer("FLOAT", 4, self._pixel))
         return submitted - t, time.perf_counter() - t
+
+
+class _PeakMemory:
+    """The most resident memory (Linux /proc) above the start, sampled every 5 ms."""
+
+    def __enter__(self):
+        self._start = self._peak = _resident()
+        self._done = threading.Event()
+        self._thread = threading.Thread(target=self._sample, daemon=True)
+        self._thread.start()
+        return self
+
+    def _sample(self):
+        while not self._done.wait(0.005):
+            self._peak = max(self._peak, _resident())
+
+    def __exit__(self, *exc):
+        self._done.set()
+        self._thread.join()
+        self.above = max(self._peak, _resident()) - self._start
+
+
+def _resident() -> int:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * 4096
 
 
 def _timed(fn) -> float:
@@ -117,6 +144,15 @@ def _one_size(n: int, dynamic: bool, folder: Path):
     eyes = [np.array([4.7 + 0.02 * k, 0.0, 0.4]) for k in range(5)]  # dollying through one cell towards the next
     other = np.array([5.3, 0.0, 0.4])  # the neighbouring cell
     out = {"load": load}
+    # Cold: nothing kept beside the cache yet (the refinement made and kept); every view after
+    # this one is warm. Peak memory: the process's resident size above what it held before.
+    with _PeakMemory() as peak:
+        t = time.perf_counter()
+        view = ReflectionView(bpy.context, cache, path="CPU")
+        out["cold"] = time.perf_counter() - t
+    out["peak"] = peak.above
+    out["culled"] = view.culled_share
+    view.close()
     for path in ("CPU", "GPU"):
         t = time.perf_counter()
         view = ReflectionView(bpy.context, cache, path=path)
@@ -135,12 +171,27 @@ def _one_size(n: int, dynamic: bool, folder: Path):
         # (as before each viewport had its own) one state for both, which re-prepares a cell per draw.
         pairs = {key: np.median([frame(eyes[1], key[0])[1] + frame(other, key[1])[1] for _ in range(3)])
                  for key in (("left", "right"), ("both", "both"))}
-        out[path] = dict(setup=setup, first=first, cpu=cpu, total=total, change=change, own=own, uniforms=uniforms,
+        # A viewport (no waiting) jumping into a cell not prepared: the cell it drew stands in.
+        jump = ReflectionView(bpy.context, cache, path=path)
+        jumped = _Frame(bpy, jump)
+        viewport_first = jumped(eyes[0], "viewport", wait=False)[1]
+        cache.wait_background()
+        jumped(eyes[0], "viewport", wait=False)
+        cold_cell = jumped(other, "viewport", wait=False)[1]
+        cache.wait_background()
+        jump.close()
+        triangles = view.static_triangles + sum(len(g.mesh.triangles) for g in view.moving_geometry.values())
+        vertices = view.static_vertices + sum(len(g.mesh.positions) for g in view.moving_geometry.values())
+        edit = drag = dragged = None
+        if not dynamic:
+            # Dragging the floor: its first update makes it moving, the later ones cost nothing.
+            edit = _timed(lambda: view.edit(bpy.context, {"Floor": False}))
+            drag = _timed(lambda: view.edit(bpy.context, {"Floor": False}))
+            dragged = frame(eyes[1])[1]
+        out[path] = dict(setup=setup, first=first, viewport_first=viewport_first, cold_cell=cold_cell, edit=edit,
+                         drag=drag, dragged=dragged, cpu=cpu, total=total, change=change, own=own, uniforms=uniforms,
                          two_views=pairs["left", "right"], two_views_shared=pairs["both", "both"],
-                         triangles=len(view.static_geometry.mesh.triangles) + sum(
-                             len(g.mesh.triangles) for g in view.moving_geometry.values()),
-                         vertices=len(view.static_geometry.mesh.positions) + sum(
-                             len(g.mesh.positions) for g in view.moving_geometry.values()))
+                         triangles=triangles, vertices=vertices)
     return out
 
 
@@ -213,8 +264,8 @@ def run():
             row(f"{count:,} vertices: numpy morph (2 threads)", count / cpu_s, "vertices/s", 20_000, "paper 20,000/s")
             row(f"{count:,} vertices: GPU over numpy", cpu_s / gpu_s, "x")
             row(f"{count:,} vertices: GPU frame morph time", gpu_s * 1000, "ms")
-        for label, n in (("50k", 159), ("500k", 501)):
-            for dynamic in (False, True):
+        for label, n in (("50k", 159), ("500k", 501), ("2M", 1001)):
+            for dynamic in (False, True) if label != "2M" else (False,):
                 kind = "moving" if dynamic else "static"
                 folder = Path(tmp) / f"{label}_{kind}"
                 folder.mkdir()
@@ -232,7 +283,18 @@ def run():
                     row(f"{path} path: cell change frame, the cell prepared while the eye approached", p["change"] * 1000, "ms")
                     row(f"{path} path: two viewports in neighbouring cells, both redrawn", p["two_views"] * 1000, "ms")
                     row(f"{path} path: the same with one state for both viewports", p["two_views_shared"] * 1000, "ms")
-                    row(f"{path} path: first frame after setup ({p['setup']:.2f} s setup)", p["first"] * 1000, "ms")
+                    row(f"{path} path: first frame after setup ({p['setup']:.2f} s setup, refinements kept)",
+                        p["first"] * 1000, "ms")
+                    row(f"{path} path: a viewport's first frame (draws what is ready)", p["viewport_first"] * 1000, "ms")
+                    row(f"{path} path: a viewport jumping into a cell not prepared", p["cold_cell"] * 1000, "ms")
+                    if p["edit"] is not None:
+                        row(f"{path} path: moving the floor, first update (static -> moving)", p["edit"] * 1000, "ms")
+                        row(f"{path} path: moving the floor, each later update", p["drag"] * 1000, "ms")
+                        row(f"{path} path: frame while the floor is dragged (morphed per frame)", p["dragged"] * 1000, "ms")
+                row("turning Live Reflections on, cold (refinements made and kept)", r["cold"], "s")
+                row("turning Live Reflections on, warm (CPU path, refinements kept)", r["CPU"]["setup"], "s")
+                row("peak memory of the cold setup (numpy and Python allocations)", r["peak"] / 2 ** 20, "MB")
+                row("static triangles culled (no mirror shows them to any eye in the volume)", r["culled"] * 100, "%")
                 row("GPU path speed-up over CPU path, per frame", r["CPU"]["total"] / r["GPU"]["total"], "x")
                 row("cache load per location", r["load"] * 1000, "ms")
                 row("Embree tracing the frame's reflections directly", _embree_frame(n) * 1000, "ms")

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from addon.core.subdivision import BOUNDARY_PIXELS, EDGE_PIXELS, ReflectedMesh, straddling, subdivide
+from addon.core.subdivision import BOUNDARY_PIXELS, EDGE_PIXELS, ReflectedMesh, chunked, straddling, subdivide
 
 
 def _one(spacing):
@@ -112,3 +112,29 @@ def test_new_vertices_seen_in_more_views_than_the_old():
     e = _edges(out.triangles)
     span = np.linalg.norm(out.positions[e[:, 0], :2] - out.positions[e[:, 1], :2], axis=1) / 0.5
     assert span.max() <= EDGE_PIXELS + 1e-9
+
+
+def test_views_asked_in_chunks_answer_as_at_once():
+    """chunked(): the same slots, padded to one width, whichever chunk saw the most views."""
+    rng = np.random.default_rng(4)
+    P = rng.uniform(-1, 1, (1000, 3))
+
+    def views(points, attributes):
+        seen = np.stack([points[:, 0] > 0, points[:, 1] > 0.5, points[:, 2] > 0.8], axis=1)
+        width = int(seen.sum(axis=1).max(initial=0)) or 1
+        view = np.full((len(points), width), -1)
+        pixel = np.full((len(points), width, 2), np.nan)
+        spacing = np.full((len(points), width), np.nan)
+        fill = np.zeros(len(points), int)
+        for v in range(3):
+            rows = np.nonzero(seen[:, v])[0]
+            view[rows, fill[rows]] = v
+            pixel[rows, fill[rows]] = points[rows, :2] * (v + 1)
+            spacing[rows, fill[rows]] = v
+            fill[rows] += 1
+        return view, pixel, spacing
+
+    whole = views(P, {})
+    parts = chunked(views, 64)(P, {"uv": np.zeros((len(P), 2))})
+    for a, b in zip(whole, parts):
+        assert a.shape == b.shape and np.array_equal(np.asarray(a, np.float32), np.asarray(b, np.float32), equal_nan=True)

@@ -288,7 +288,7 @@ def diffuse_geometry(obs, depsgraph, world: bool = True) -> tuple[ReflectedMesh,
             uv = d.uvs[sel] if d.uvs is not None else np.zeros((len(sel), 3, 2))
             key = np.concatenate([d.triangles[sel].reshape(-1, 1), np.round(d.corner_normals[sel].reshape(-1, 3), 5),
                                   np.round(uv.reshape(-1, 2), 6)], axis=1)
-            _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
+            first, inverse = _distinct_rows(key)
             corner_vertex = d.triangles[sel].reshape(-1)[first]
             positions.append(d.positions[corner_vertex])
             normals.append(d.corner_normals[sel].reshape(-1, 3)[first])
@@ -302,3 +302,20 @@ def diffuse_geometry(obs, depsgraph, world: bool = True) -> tuple[ReflectedMesh,
                              {"normal": np.zeros((0, 3)), "uv": np.zeros((0, 2))}), []
     return ReflectedMesh(np.concatenate(positions), np.concatenate(triangles),
                          {"normal": np.concatenate(normals), "uv": np.concatenate(uvs)}, np.concatenate(labels)), groups
+
+
+def _distinct_rows(key: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(first row of each distinct row, each row's distinct index) of corner keys (vertex,
+    normal, uv): a smooth mesh without seams has one row per vertex, found by sorting the
+    vertex column alone; else every column is compared (np.unique's row sort, ~10x slower)."""
+    vertex = key[:, 0].astype(np.int64)
+    order = np.argsort(vertex, kind="stable")
+    starts = np.r_[True, vertex[order][1:] != vertex[order][:-1]]
+    group = np.cumsum(starts) - 1
+    lead = order[starts]
+    if np.array_equal(key[order], key[lead][group]):
+        inverse = np.empty(len(key), np.int64)
+        inverse[order] = group
+        return lead, inverse
+    _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    return first, inverse.reshape(-1)

@@ -121,7 +121,8 @@ class ReflectionView:
         self._pool = ThreadPoolExecutor(max_workers=os.cpu_count() or 1, thread_name_prefix="reflmorph-refine")
         # The reflectors themselves, as seen in reflections: portals onto the next bounce, chart by chart.
         portals = Geometry(_portals(pieces), [Surface(portal=int(k)) for k in charts.portal_ids(pieces)])
-        portals = Geometry(refine(cache, portals.mesh, portals.vertex_owner()), portals.surfaces)
+        portals = Geometry(self.refinements.get(portals.mesh, len(portals.surfaces), portals.vertex_owner()).mesh,
+                           portals.surfaces)
         self.static: dict = {PORTALS: portals}  # part key -> Geometry drawn as static
         self.refined: dict[str, Refined] = {}  # static object -> what its refinement did
         self._matrices: dict[str, np.ndarray] = {}  # static object -> its matrix_world when refined

@@ -19,7 +19,7 @@ from . import cacheschema as schema
 from .cacheschema import Int
 from .derived import Derived, key_of
 from .reach import RESOLUTION, Reach
-from .subdivision import MAX_SLOTS, ReflectedMesh, map_views, subdivide
+from .subdivision import MAX_SLOTS, ReflectedMesh, chunked, map_views, subdivide
 
 # Refinement stops at this share of the scene box diagonal: footprints vanish at caustics.
 MIN_EDGE_SHARE = 5e-4
@@ -65,7 +65,7 @@ def refine(cache, mesh: ReflectedMesh, owner: np.ndarray | None = None) -> Refle
         return map_views(cache.project_at(points, probes, who), layers, len(points))
 
     diagonal = float(np.linalg.norm(cache.box[1] - cache.box[0]))
-    fine = subdivide(ReflectedMesh(mesh.positions, mesh.triangles, attributes, mesh.labels), views,
+    fine = subdivide(ReflectedMesh(mesh.positions, mesh.triangles, attributes, mesh.labels), chunked(views),
                      max_edge=diagonal * MAX_EDGE_SHARE, min_edge=diagonal * MIN_EDGE_SHARE)
     del fine.attributes["owner"]
     return fine
@@ -95,18 +95,23 @@ class Refinements:
                     self.store.save("reach", key, {"voxels": self._reach.voxels.astype(np.uint8)})
             return self._reach
 
-    def get(self, mesh: ReflectedMesh, groups: int) -> Refined:
-        """One object's triangles (world space, labels < ``groups``), culled and refined."""
+    def get(self, mesh: ReflectedMesh, groups: int, owner: np.ndarray | None = None) -> Refined:
+        """One object's triangles (world space, labels < ``groups``), culled and refined.
+        ``owner``: per vertex, the reflector it lies on (the mirrors' own triangles, seen in
+        reflections as portals: refined, not culled)."""
         key = key_of(*_RECIPE, self.cache.inputs_hash, groups, mesh.positions, mesh.triangles,
-                     mesh.attributes["normal"], mesh.attributes["uv"], mesh.labels)
+                     mesh.attributes["normal"], mesh.attributes["uv"], mesh.labels, "" if owner is None else owner)
         kept = self.store.load("refined", key, schema.REFINED, {"G": max(groups, 1)}, _META)
         if kept is not None:
             a, meta = kept
             fine = ReflectedMesh(a["positions"], a["triangles"].astype(np.int64),
                                  {"normal": a["normal"], "uv": a["uv"]}, a["labels"].astype(np.int64))
             return Refined(fine, meta["triangles"], meta["culled"], True)
-        shown = self.reach.shown(mesh.positions, mesh.triangles) if len(mesh.triangles) else np.zeros(0, bool)
-        fine = refine(self.cache, _subset(mesh, shown))
+        if owner is not None or len(mesh.triangles) == 0:
+            shown = np.ones(len(mesh.triangles), bool)
+        else:
+            shown = self.reach.shown(mesh.positions, mesh.triangles)
+        fine = refine(self.cache, _subset(mesh, shown), owner)
         # As kept: normals and UVs are only drawn (float32), positions are projected.
         fine = ReflectedMesh(np.asarray(fine.positions, np.float64), fine.triangles,
                              {k: np.asarray(fine.attributes[k], np.float32) for k in ("normal", "uv")}, fine.labels)

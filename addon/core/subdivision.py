@@ -102,6 +102,22 @@ def subdivide(mesh: ReflectedMesh, views, max_edge: float, min_edge: float = 0.0
     return ReflectedMesh(P, T[order], attrs, labels[order])
 
 
+def chunked(views, size: int = 100_000):
+    """``views`` asked for at most ``size`` points at a time: the projections behind an answer
+    take ~200 bytes per point, probe and layer, so a million vertices at nine probes would hold
+    ~2 GB at once."""
+
+    def ask(points, attributes):
+        if len(points) <= size:
+            return views(points, attributes)
+        parts = [_slots(views(points[i:i + size], {k: v[i:i + size] for k, v in attributes.items()}))
+                 for i in range(0, len(points), size)]
+        width = max(p[0].shape[1] for p in parts)
+        return tuple(np.concatenate(x) for x in zip(*(_slots(p, width) for p in parts)))
+
+    return ask
+
+
 def _slots(views, width: int | None = None):
     """A views() answer as (view int64, pixel float32, spacing float32), widened to ``width`` slots."""
     view, pixel, spacing = (np.asarray(views[0], np.int64), np.asarray(views[1], np.float32),
