@@ -78,7 +78,7 @@ def main(out: Path = ROOT / "out", quick: bool = False) -> int:
 
     print("2/5 preparing the live path (refining reflected geometry, GPU morph)")
     view, seconds = _timed(lambda: ReflectionView(context, cache))
-    print(f"    {seconds:.1f} s, {len(view.static_geometry.mesh.triangles):,} reflected triangles, {view.description}")
+    print(f"    {seconds:.1f} s, {view.static_triangles:,} reflected triangles, {view.description}")
 
     scene.frame_set(FRAME)
     bounces = scene.reflmorph.bounces

@@ -183,8 +183,9 @@ class ReflectionView:
 
     @property
     def description(self) -> str:
-        return self.scene.description + (f"; {self.culled_share:.0%} of static triangles culled (no mirror shows them)"
-                                          if self.refined else "")
+        culled = f"; {self.culled_share:.0%} of static triangles culled (no mirror shows them)" if self.refined else ""
+        waiting = f"; refining {len(self._refining)} static objects" if self._refining else ""
+        return self.scene.description + culled + waiting
 
     @property
     def culled_share(self) -> float:
