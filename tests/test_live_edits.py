@@ -86,6 +86,20 @@ def test_a_moved_static_object_is_drawn_moving_then_static_again(edit_scene, pat
     _settle(bpy, view)
     assert "Ball" in view.static and "Ball" not in view.scene.moving
     assert _differs(_frame(bpy, cache, view), truth) < 1e-3
+    # Moved again right after it settled: its static part goes again, whatever was kept of it.
+    view.edit(bpy.context, {"Ball": False})
+    assert "Ball" not in view.static and "Ball" in view.scene.moving
+    later = time.monotonic() + 1
+    view.poll(bpy.context, now=later)  # settling: refined again, drawn static once ready
+    view._edited["Ball"].refining.result(120)
+    view.poll(bpy.context, now=later)
+    # Static again; on the CPU path also still moving until a viewport has planned its cell,
+    # the GPU path draws it static from the next frame on.
+    assert "Ball" in view.static and ("Ball" in view.scene.moving) == (path == "CPU")
+    view.edit(bpy.context, {"Ball": False})
+    assert "Ball" not in view.static and "Ball" in view.scene.moving
+    _settle(bpy, view)
+    assert _differs(_frame(bpy, cache, view), truth) < 1e-3
     # The floor was not touched: its refinement and its projections are the ones made before.
     assert view.static["Plane"] is floor
     assert (view.scene.parts["Plane"] if path == "CPU" else view.scene.static["Plane"]) is floor_part

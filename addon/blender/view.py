@@ -229,13 +229,14 @@ class ReflectionView:
             ob = context.scene.objects.get(name)
             if ob is None:
                 continue
+            # Its static part goes, whether the first one or one made as it settled last time.
+            part = self.static.pop(name, None)
+            self.scene.remove_static(name)
+            future = self._refining.pop(name, None)
+            if future is not None:
+                future.cancel()
             edited = self._edited.get(name)
             if edited is None:
-                part = self.static.pop(name, None)
-                self.scene.remove_static(name)
-                future = self._refining.pop(name, None)
-                if future is not None:
-                    future.cancel()
                 if part is not None and not reshaped:
                     geometry = _in_object_space(part, self._matrices[name])
                 else:

@@ -261,8 +261,10 @@ class CpuPath:
         return items
 
     def draws(self, key) -> bool:
-        """Whether this viewport draws the static part ``key`` now."""
-        return self._cell is not None and key in self._cell.parts
+        """Whether this viewport draws the static part ``key`` now (a cell of an older
+        generation may draw a part of that name that has been replaced since)."""
+        c = self._cell
+        return c is not None and c.generation == self.scene.generation and key in c.parts
 
 
 def _moving_items(cache, geometry: Geometry, eye, matrix_world) -> list[DrawItem]:
