@@ -190,23 +190,25 @@ class CpuScene:
     def path(self) -> "CpuPath":
         return CpuPath(self)
 
-    def cell(self, cell, wait: bool) -> CpuCell:
-        """The eye's cell from every part whose plan of it is ready (``wait``: every part)."""
+    def planned(self, cell, wait: bool) -> frozenset:
+        """The parts whose plan of the eye's cell is ready, the others' queued (``wait``: every
+        part's, planned here if need be)."""
         corners = self.cache.grid.corners(cell.cell)
-        pieces, drawn, uploaded = [], [], False
-        for key, part in self.parts.items():
-            future = part.plan(cell.cell, corners, now=wait)
-            if future.done() or wait:
-                uploaded |= cell.cell not in part.uploads
-                pieces += part.upload(cell.cell, future.result())
-                drawn.append(key)
+        return frozenset(key for key, part in self.parts.items() if part.plan(cell.cell, corners, now=wait).done())
+
+    def cell(self, cell, parts: frozenset) -> CpuCell:
+        """The eye's cell drawing ``parts`` (planned: see planned())."""
+        pieces, uploaded = [], False
+        for part in (part for key, part in self.parts.items() if key in parts):  # in the scene's order
+            uploaded |= cell.cell not in part.uploads
+            pieces += part.upload(cell.cell, part.plans[cell.cell].result())
         params = {}
         for layer, _, _ in pieces:
             if layer not in params:
                 params[layer] = gpu.types.GPUUniformBuf(gpu.types.Buffer("FLOAT", BLEND_PARAMS.floats,
                                                                          np.zeros(BLEND_PARAMS.floats, np.float32)))
         self.cells_prepared += uploaded
-        return CpuCell(cell.cell, self.generation, pieces, frozenset(drawn), len(drawn) == len(self.parts), params)
+        return CpuCell(cell.cell, self.generation, pieces, parts, len(parts) == len(self.parts), params)
 
     def plan_ahead(self, key):
         """Plan the cell ``key`` (the one an eye heads into) in the background: its corners
@@ -242,12 +244,14 @@ class CpuPath:
         cell = cache.locate(eye)
         now = self._cell
         if now is None or now.key != cell.cell or now.generation != scene.generation or not now.complete:
-            ready = scene.cell(cell, wait)
-            # Another cell, not yet whole: the one drawn so far stands in.
-            if ready.complete or now is None or now.key == cell.cell or now.generation != scene.generation:
+            parts = scene.planned(cell, wait)
+            stale = now is None or now.generation != scene.generation
+            # Made anew only when it draws more than the cell drawn so far: another cell, not
+            # yet whole, leaves the one drawn so far standing in.
+            if stale or len(parts) == len(scene.parts) or (now.key == cell.cell and parts != now.parts):
                 if now is None or now.key != cell.cell:
                     cache.prefetch(cache.neighbours(cell))  # loaded from disk in the background
-                self._cell = ready
+                self._cell = scene.cell(cell, parts)
         if self._last_eye is not None:
             scene.plan_ahead(cache.grid.ahead(eye, eye - self._last_eye))
         self._last_eye = eye
