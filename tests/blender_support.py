@@ -82,3 +82,13 @@ def pixel_rays(view_proj: np.ndarray, eye, width: int, height: int):
 def red(colour: np.ndarray) -> np.ndarray:
     """Pixels of the pure red test ball (any shading)."""
     return (colour[..., 0] > 0.02) & (colour[..., 1] < 0.005) & (colour[..., 2] < 0.005)
+
+
+def add_two_cell_scene(bpy, ball, camera_x: float):
+    """The sphere mirror, a red ball ``(centre, radius)`` and a sampling volume of two cells
+    along x (x 4.75-5.25 at y 0, z 0.4), the camera at ``camera_x`` looking at the mirror."""
+    mirror = add_sphere(bpy, "Mirror", (0, 0, 0), 1.0, (0.9, 0.9, 0.9, 1), 128, 64)
+    mirror.reflmorph.reflector = True
+    add_sphere(bpy, "Ball", *ball, (1, 0, 0, 1), 48, 24)
+    add_camera(bpy, (camera_x, 0.0, 0.4), (0, 0, 0))
+    add_volume(bpy, (5.0, 0.0, 0.4), 0.25, (3, 2, 2)).scale = (0.5, 0.25, 0.25)

@@ -5,7 +5,7 @@ it (512 x 512), only on the mirror, and an object in front of the mirror hides i
 import numpy as np
 import pytest
 
-from blender_support import add_box, add_camera, add_sphere, add_volume, bpy_ready, pixel_rays, red
+from blender_support import add_box, add_camera, add_sphere, add_two_cell_scene, add_volume, bpy_ready, pixel_rays, red
 from validation.exact import trace_reflection
 
 SIZE = (512, 512)
@@ -127,11 +127,7 @@ def two_cells(tmp_path_factory):
     """A .blend (and its cache) of the sphere and ball with a sampling volume of two cells along
     x, the camera in the first."""
     bpy = bpy_ready()
-    mirror = add_sphere(bpy, "Mirror", (0, 0, 0), 1.0, (0.9, 0.9, 0.9, 1), 128, 64)
-    mirror.reflmorph.reflector = True
-    add_sphere(bpy, "Ball", *BALL, (1, 0, 0, 1), 48, 24)
-    add_camera(bpy, (4.7, 0.0, 0.4), (0, 0, 0))
-    add_volume(bpy, (5.0, 0.0, 0.4), 0.25, (3, 2, 2)).scale = (0.5, 0.25, 0.25)
+    add_two_cell_scene(bpy, BALL, 4.7)
     bpy.context.scene.reflmorph.ray_map = RAY_MAP
     path = tmp_path_factory.mktemp("two_cells") / "dolly.blend"
     bpy.ops.wm.save_as_mainfile(filepath=str(path))

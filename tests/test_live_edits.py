@@ -8,7 +8,7 @@ import time
 import numpy as np
 import pytest
 
-from blender_support import add_camera, add_sphere, add_volume, bpy_ready, material, red
+from blender_support import add_sphere, add_two_cell_scene, bpy_ready, material, red
 
 BALL = ((1.6, -1.5, 0.6), 0.2)
 SIZE = (256, 256)
@@ -18,13 +18,9 @@ SIZE = (256, 256)
 def edit_scene(tmp_path_factory):
     """The sphere mirror, a red ball and a grey floor; two cells along x, the camera in the first."""
     bpy = bpy_ready()
-    mirror = add_sphere(bpy, "Mirror", (0, 0, 0), 1.0, (0.9, 0.9, 0.9, 1), 128, 64)
-    mirror.reflmorph.reflector = True
-    add_sphere(bpy, "Ball", *BALL, (1, 0, 0, 1), 48, 24)
+    add_two_cell_scene(bpy, BALL, 4.75)
     bpy.ops.mesh.primitive_plane_add(size=8.0, location=(0, 0, -1.05))
     bpy.context.active_object.data.materials.append(material(bpy, "grey", (0.5, 0.5, 0.5, 1)))
-    add_camera(bpy, (4.75, 0.0, 0.4), (0, 0, 0))
-    add_volume(bpy, (5.0, 0.0, 0.4), 0.25, (3, 2, 2)).scale = (0.5, 0.25, 0.25)
     bpy.context.scene.reflmorph.ray_map = 128
     path = tmp_path_factory.mktemp("edits") / "edits.blend"
     bpy.ops.wm.save_as_mainfile(filepath=str(path))
