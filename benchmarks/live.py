@@ -293,7 +293,7 @@ def run():
                         row(f"{path} path: frame while the floor is dragged (morphed per frame)", p["dragged"] * 1000, "ms")
                 row("turning Live Reflections on, cold (refinements made and kept)", r["cold"], "s")
                 row("turning Live Reflections on, warm (CPU path, refinements kept)", r["CPU"]["setup"], "s")
-                row("peak memory of the cold setup (numpy and Python allocations)", r["peak"] / 2 ** 20, "MB")
+                row("peak resident memory of the cold setup, above what the process held", r["peak"] / 2 ** 20, "MB")
                 row("static triangles culled (no mirror shows them to any eye in the volume)", r["culled"] * 100, "%")
                 row("GPU path speed-up over CPU path, per frame", r["CPU"]["total"] / r["GPU"]["total"], "x")
                 row("cache load per location", r["load"] * 1000, "ms")
