@@ -104,7 +104,7 @@ class Cache:
         arrays, meta, _ = cachefile.read_location(path, identity, (entry["file_bytes"], entry["sha256"]))
         if meta["stats"]["layers"] != entry["layers"]:
             raise CorruptCacheError(f"cache file {path} holds other layers than the manifest lists; rebuild the cache")
-        need = len(entry["layers"]) * self.settings.ray_map ** 2 * _LOADED_PER_TEXEL
+        need = len(entry["layers"]) * self.sizes["W"] ** 2 * _LOADED_PER_TEXEL
         mem = available_memory()
         if mem is not None and need > mem:
             raise MemoryBudgetError(f"location {index} needs ~{need / 1e9:.1f} GB of memory to load, "

@@ -50,7 +50,7 @@ class GpuCell:
         corners = cell.corners.tolist()
         per_location = {i: locations.at(i) for i in dict.fromkeys(corners)}
         self.layers = sorted({l for d in per_location.values() for l in d}, key=lambda l: (len(l), l))
-        w = cache.settings.ray_map
+        w = cache.sizes["W"]  # a chart-cut mirror's maps are smaller than the setting
         # A corner without the layer: no valid cell.
         empty_maps = RAY_SEGMENT.pack(start=np.zeros((w * w, 3)), path_before=np.zeros(w * w),
                                       direction=np.zeros((w * w, 3)), length=flag_invalid(np.zeros(w * w), False))
