@@ -154,7 +154,8 @@ def test_blend_keeps_to_one_image(sphere_cache, sphere_scene):
     mirror) count as not seeing it, rather than pulling the blend between the two images."""
     P = sphere_scene.points(5_000)
     eye = np.array([4.8, 0.1, 0.4])
-    per_corner = [(w, sphere_cache.location(i).rays, p) for w, i, (p,) in sphere_cache.static(P).corners(eye)]
+    # The sphere's one layer, its first image (a convex mirror has no other).
+    per_corner = [(w, sphere_cache.location(i).rays, ps[0]) for w, i, ps in sphere_cache.static(P).corners(eye)]
     light = range(len(per_corner) - 3, len(per_corner))  # the three lightest corners
 
     def blend(change):

@@ -62,3 +62,69 @@ def test_a_bowl_shows_a_point_twice_and_both_images_are_exact(tmp_path):
         images += p.valid
     # Distinct images: every point inside below the focal sphere is seen at least twice.
     assert np.mean(images >= 2) > 0.8, np.bincount(images)
+
+
+def _brute_force_images(projector, l, X):
+    """Every image of points ``X`` in layer ``l``, from all of its rays: texels whose ray passes
+    within one ray spacing of the point and nearer than its 8 neighbours' rays (a local
+    minimum), off the margin. Returns (point, ci, cj, image) rows."""
+    from addon.core import projection
+
+    layer = projector.layers[l]
+    plane = projector.rays.planes[projector.rays.plane_index(layer[0], 1)]
+    w = plane.valid.shape[0]
+    S, R = plane.start.astype(np.float64), plane.direction.astype(np.float64)
+    rows = []
+    for n, x in enumerate(X):
+        t = np.clip(np.einsum("ijk,ijk->ij", x - S, R), 0, plane.length)
+        d = np.linalg.norm(S + t[..., None] * R - x, axis=2)
+        d = np.where(plane.valid, d, np.inf)
+        at = S + t[..., None] * R
+        spacing = np.full((w, w), np.inf)
+        spacing[:-1] = np.linalg.norm(np.diff(at, axis=0), axis=2)
+        pad = np.pad(d, 1, constant_values=np.inf)
+        neighbours = np.stack([pad[1 + di:w + 1 + di, 1 + dj:w + 1 + dj] for di in (-1, 0, 1) for dj in (-1, 0, 1)
+                               if (di, dj) != (0, 0)])
+        inside = np.zeros((w, w), bool)
+        inside[2:-2, 2:-2] = True  # not at the map's border, where a minimum may be the border's
+        hit = inside & np.isfinite(d) & (d <= neighbours.min(axis=0)) & (d < np.nan_to_num(spacing, nan=np.inf))
+        for i, j in zip(*np.nonzero(hit)):
+            rows.append((n, i, j))
+    if not rows:
+        return np.zeros((0, 4))
+    rows = np.array(rows)
+    sol = projection.newton(projector.patches, [l], X[rows[:, 0]], rows[:, 1:3].astype(np.float32), projector.rays.eye)
+    ok = sol.valid & (np.abs(sol.pixel - rows[:, 1:3]).max(axis=1) < 1.5)
+    return np.concatenate([rows[ok, :1], sol.pixel[ok], sol.image[ok, None]], axis=1)
+
+
+def test_both_images_of_a_fold_in_one_chart(tmp_path):
+    """A chart's map, with its margin over its neighbours, folds where the mirror's reflection
+    does: a point near the caustic has images of both orientations on it. Every image that a
+    search over all of a chart's rays finds is projected, in the slot of its orientation, at
+    its place (one answer per layer would lose one of each pair)."""
+    bowl = _hemisphere_inside()
+    box = (np.array([-4.0, -4.0, -2.0]), np.array([4.0, 4.0, 6.0]))
+    grid = Grid([0.2, 0.0, 3.8], [0.4, 0.2, 4.0], (2, 2, 2))
+    cache = build_cache([bowl], [], grid, BuildSettings(ray_map=128, bounces=1), tmp_path / "bowl.reflmorph", box=box)
+    projector = cache.location(0)
+    X = np.random.default_rng(7).uniform([-1.0, -1.0, -1.2], [1.0, 1.0, 0.4], (150, 3))
+    ours = {p.key: p for p in projector.project(X)}
+    found = total = pairs = both = 0
+    for l, layer in enumerate(projector.layers):
+        truth = _brute_force_images(projector, l, X)
+        hit = np.zeros(len(truth), bool)
+        for image in (0, 1):
+            mine = truth[:, 3] == image
+            p = ours[layer, image]
+            n = truth[mine, 0].astype(int)
+            hit[mine] = p.valid[n] & (np.abs(p.pixel[n] - truth[mine, 1:3]).max(axis=1) < 1.0)
+        found += hit.sum()
+        total += len(truth)
+        # Points with images of both orientations in this layer, and those of them we show twice.
+        twice = np.intersect1d(truth[truth[:, 3] == 0, 0], truth[truth[:, 3] == 1, 0])
+        pairs += len(twice)
+        both += sum(all(hit[(truth[:, 0] == n) & (truth[:, 3] == k)].any() for k in (0, 1)) for n in twice)
+    assert total > 100 and pairs >= 10, (total, pairs)
+    assert found >= 0.95 * total, (found, total)
+    assert both >= 0.9 * pairs, (both, pairs)

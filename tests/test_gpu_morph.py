@@ -31,21 +31,27 @@ def test_per_vertex_equals_numpy(tmp_path):
     for eye in ([5.1, 0.1, 0.5], [4.85, -0.2, 0.3], [5.0, 0.0, 0.4]):
         view.items(np.array(eye), bpy.context.scene.objects)
         cell = cache.locate(eye)
-        by_layer = {}
+        by_key = {}
         for name in ("Plane", "Ball"):  # each static object is a part of its own
             P = view.static[name].mesh.positions
-            reference = {p.layer: p for p in cache.morph(P, eye)}
+            reference = {p.key: p for p in cache.morph(P, eye)}
             # Points seen from about half of the cell's corners (next to a silhouette) may tip
             # either way with the two solvers' different starting points: judge the others (a
             # few floor points where it touches the sphere stay delicate: t = 0 at a grazing ray).
             share = sum(w * cache.project(P, int(i))[0].valid for i, w in zip(cell.corners, cell.weights))
-            for layer, out in view.scene.static[name].outputs.items():
+            for key, out in view.scene.static[name].outputs.items():
                 got = MORPHED_VERTEX.unpack(read_rows(out, len(P) * MORPHED_VERTEX.texels))
-                ref = reference[layer]
-                by_layer.setdefault(layer, []).append((got["virtual_point"], got["seen"] > 0.5, ref.virtual_point,
-                                                       ref.valid, share))
-        for layer, parts in by_layer.items():
+                ref = reference.get(key)
+                if ref is None:  # an image numpy finds nowhere (a seed of it at the rim): none here either
+                    assert (got["seen"] > 0.5).mean() < 1e-2
+                    continue
+                by_key.setdefault(key, []).append((got["virtual_point"], got["seen"] > 0.5, ref.virtual_point,
+                                                   ref.valid, share))
+        for key, parts in by_key.items():
             got, seen, ref, valid, share = (np.concatenate(x) for x in zip(*parts))
+            if key[1] > 0:  # a convex mirror's other image: a stray point or two at the rim
+                assert valid.sum() + seen.sum() < 0.01 * len(valid)
+                continue
             assert valid.sum() > 1000
             clear = (share < 0.3) | (share > 0.7)
             agree = (seen == valid)[clear].mean()

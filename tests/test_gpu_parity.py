@@ -163,9 +163,10 @@ def _newton(harness, locations, bounces, constants=None):
 
     kernel = harness.Kernel(
         ("patch", "linear", "eye_derivative", "newton"), {"point": "vec3", "start": "vec2", "eye": "vec3", "bounces": "float"},
-        {"ok": "float", "pixel": "vec2", "A": "vec3", "after": "float", "J": "mat3", "grad": "vec3"}, """
+        {"ok": "float", "pixel": "vec2", "A": "vec3", "after": "float", "J": "mat3", "grad": "vec3", "image": "float"}, """
   Corner c = newton(0, int(a.bounces), a.point, a.start, a.eye);
   r.ok = c.ok ? 1.0 : 0.0;
+  r.image = float(c.image);
   r.pixel = c.pixel; r.A = c.A; r.after = c.after; r.J = c.J; r.grad = c.grad;""",
         records=_records("RAY_SEGMENT"), maps=True, constants=constants)
     rng = np.random.default_rng(3)
@@ -194,6 +195,7 @@ def _newton(harness, locations, bounces, constants=None):
             ref = projection.newton(table, chain, point, start, eye)
             ok = ref.valid
             same = (got["ok"] == 1.0) == ok
+            same[ok] &= got["image"][ok] == ref.image[ok]
             after = ref.depth - np.linalg.norm(ref.reflection_point - eye, axis=1)
             for name, values, scale, rtol in (("pixel", ref.pixel, 1.0, 2e-3), ("A", ref.reflection_point, 1.0, 1e-4),
                                               ("after", after, 1.0, 1e-4), ("J", ref.jacobian, 1e-3, 2e-3),

@@ -140,8 +140,9 @@ class Cache:
         return sorted(set(around.tolist()) - set(cell.corners.tolist()))
 
     def project(self, points, location_index: int) -> list[Projection]:
-        """Every layer's projection of points at one sampling location."""
-        return self.location(location_index).project(np.asarray(points, np.float64))
+        """Every layer's projection of points at one sampling location: each layer's first image,
+        and its others where they show a point."""
+        return _shown(self.location(location_index).project(np.asarray(points, np.float64)))
 
     def project_at(self, points, indices, owner=None) -> list[list[Projection]]:
         """Projections at several locations (per location, per layer), each location starting
@@ -168,7 +169,7 @@ class Cache:
         corners = _corners(self.locate(eye))
         per_location = self.project_at(points, [i for i, _ in corners])
         per_corner = [(w, self.location(i).rays, p) for (i, w), p in zip(corners, per_location)]
-        return morph.combine(per_corner, eye, min_weight)
+        return _shown(morph.combine(per_corner, eye, min_weight))
 
     def static(self, points, owner=None) -> "StaticPoints":
         """Points that do not move; ``owner``: the reflector each lies on, -1 for none (see
@@ -223,10 +224,10 @@ class StaticPoints:
         try:
             projector = self.cache.location(index)
             with self._lock:
-                known = {layer: A.copy() for layer, A in self._known.items()}
+                known = {key: A.copy() for key, A in self._known.items()}
 
             def chunk(sel):
-                guesses = {l: g[sel] for l, g in morph.guesses_from(known, projector).items()} if known else None
+                guesses = {k: g[sel] for k, g in morph.guesses_from(known, projector).items()} if known else None
                 return projector.project(self.points[sel], guesses, None if self.owner is None else self.owner[sel])
 
             everything = np.arange(len(self.points))
@@ -248,7 +249,13 @@ class StaticPoints:
 
     def morph(self, eye, min_weight: float = morph.MIN_WEIGHT) -> list[Projection]:
         per_corner = [(w, self.cache.location(i).rays, self.at(i)) for i, w in _corners(self.cache.locate(eye))]
-        return morph.combine(per_corner, eye, min_weight)
+        return _shown(morph.combine(per_corner, eye, min_weight))
+
+
+def _shown(projections: list[Projection]) -> list[Projection]:
+    """Each layer's first image, and the other images that show some point (a convex mirror
+    has none)."""
+    return [p for p in projections if p.image == 0 or p.valid.any()]
 
 
 def _in_parallel(fn, items: np.ndarray):
@@ -264,8 +271,8 @@ def _join(parts: list):
     if isinstance(first, list):
         return [_join([p[k] for p in parts]) for k in range(len(first))]
     cat = {f.name: (None if getattr(first, f.name) is None else np.concatenate([getattr(p, f.name) for p in parts]))
-           for f in fields(Projection) if f.name != "layer"}
-    return Projection(first.layer, **cat)
+           for f in fields(Projection) if f.name not in ("layer", "image")}
+    return Projection(first.layer, **cat, image=first.image)
 
 
 def _corners(cell: CellLocation) -> list[tuple[int, float]]:

@@ -1,6 +1,6 @@
 """Data laid out for the GPU as gpu_layout.py declares it (numpy only).
 
-Per location and layer (GpuLayer; GpuLocations computes them once per location and keeps them):
+Per location, layer and image (GpuLayer; GpuLocations computes them once per location and keeps them):
 - ``segments`` (TEXELS_PER_RAY_SEGMENT, W, W, 4): the layer's ray map as RaySegment texels,
   one array-texture layer per texel of the record: the halo-grown texels of patches.py, the
   length flagged (flag_invalid) where the patch cell that starts at the texel is not valid
@@ -57,7 +57,7 @@ def flag_invalid(length: np.ndarray, valid: np.ndarray) -> np.ndarray:
 
 @dataclass
 class GpuLayer:
-    layer: tuple[int, ...]
+    key: tuple[tuple[int, ...], int]  # (layer, image)
     segments: np.ndarray
     seeds: np.ndarray
 
@@ -71,13 +71,18 @@ def seed_centres(box, grid: int = SEED_GRID) -> np.ndarray:
 
 
 def gpu_layers(projector: LocationProjector, fine, grid: int = SEED_GRID) -> list[GpuLayer]:
-    """``fine``: the box of the fine seed grid (fine_box)."""
+    """One GpuLayer per (layer, image) key (projection.image_keys order) but for an image other
+    than the first that no seed cell leads to (a convex mirror's): the images of a layer share
+    its ray maps. ``fine``: the box of the fine seed grid (fine_box)."""
     boxes = [(projector.octree.lo, projector.octree.hi), fine]
     centres = np.concatenate([seed_centres(b, grid) for b in boxes])
-    projections = projector.project(centres)
     table = projector.patches
+    segments = {}
     out = []
-    for l, (layer, p) in enumerate(zip(projector.layers, projections)):
+    for p in projector.project(centres):
+        l = projector.layers.index(p.layer)
+        if l not in segments:
+            segments[l] = ray_segments(table, l)
         status = np.full(len(centres), SEED_NONE, np.float32)
         start = np.zeros((len(centres), 2), np.float32)
         gradient = np.zeros((len(centres), 2, 3), np.float32)
@@ -85,11 +90,13 @@ def gpu_layers(projector: LocationProjector, fine, grid: int = SEED_GRID) -> lis
         start[v], status[v] = p.pixel[v], SEED_SOLVED
         gradient[v] = pixel_gradient(table, l, centres[v], p.pixel[v])
         rest = np.nonzero(~v)[0]
-        seed, _ = projector.closest_seeds(centres[rest], l)
+        seed, _ = projector.closest_seeds(centres[rest], l, image=p.image)
         has = seed >= 0
         start[rest[has]], status[rest[has]] = projector.seed_pixel[seed[has]], SEED_CLOSEST
+        if p.image > 0 and not (status > SEED_NONE).any():
+            continue
         seeds = SEED_CELL.pack(pixel=start, status=status, pixel_gradient=gradient)
-        out.append(GpuLayer(layer, ray_segments(table, l), seeds.reshape((2,) + (grid,) * 3 + seeds.shape[1:])))
+        out.append(GpuLayer(p.key, segments[l], seeds.reshape((2,) + (grid,) * 3 + seeds.shape[1:])))
     return out
 
 
@@ -105,7 +112,7 @@ def ray_segments(table: PatchTable, l: int) -> np.ndarray:
 
 
 class GpuLocations:
-    """Each location's GpuLayers (by layer), computed on first use, or in the background ahead
+    """Each location's GpuLayers (by (layer, image)), computed on first use, or in the background ahead
     of the eye, and kept for the ``capacity`` most recently used locations."""
 
     def __init__(self, cache, capacity: int = 32):
@@ -117,7 +124,7 @@ class GpuLocations:
         return self._done.get(int(index), self._make)
 
     def _make(self, index: int) -> dict[tuple, GpuLayer]:
-        return {g.layer: g for g in gpu_layers(self.cache.location(index), self.fine)}
+        return {g.key: g for g in gpu_layers(self.cache.location(index), self.fine)}
 
     def prefetch(self, indices):
         """Compute ``indices``' layers on the background thread; returns its future."""

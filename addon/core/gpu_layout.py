@@ -303,6 +303,7 @@ MORPH_PARAMS = UniformStruct("MorphParams", [
     Member("bounces", "int", "bounces of the layer: ray maps per corner in the maps texture"),
     Member("trivial_distance", "float", "below this path after the last bounce a point is its own image"),
     Member("agree_angle", "float", "corners show the same image within this angle (morph.agreeing)"),
+    Member("image", "int", "the layer's image this dispatch solves for (projection.IMAGES)"),
 ])
 
 # Corner projections of static vertices (the CPU path): per vertex and corner.

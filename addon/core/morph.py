@@ -45,26 +45,28 @@ def path_after(p: Projection, eye) -> np.ndarray:
 
 
 def guesses_from(known: dict[tuple, np.ndarray], projector) -> dict[tuple, np.ndarray]:
-    """Ray-map coordinates at another location from known reflection points (NaN = unknown).
+    """Ray-map coordinates at another location from known reflection points (NaN = unknown),
+    per (layer, image).
 
     Reflection points move little between neighbouring locations, so their pixels in the new
     location's map are starting points a Newton step or two from the answer.
     """
     out = {}
-    for layer, A in known.items():
+    for key, A in known.items():
+        layer = key[0]
         if layer not in projector.layers:
             continue
         cam = projector.rays.cameras[layer[0]]
         ci, cj, front = cam.project(np.nan_to_num(A))
         ok = np.isfinite(A[:, 0]) & front
-        out[layer] = np.stack([np.where(ok, ci, np.nan), np.where(ok, cj, np.nan)], axis=1)
+        out[key] = np.stack([np.where(ok, ci, np.nan), np.where(ok, cj, np.nan)], axis=1)
     return out
 
 
 def remember(known: dict[tuple, np.ndarray], projections: list[Projection]):
     """Fold valid reflection points into ``known`` (the latest valid answer per point wins)."""
     for p in projections:
-        A = known.setdefault(p.layer, np.full(p.reflection_point.shape, np.nan))
+        A = known.setdefault(p.key, np.full(p.reflection_point.shape, np.nan))
         A[p.valid] = p.reflection_point[p.valid]
 
 
@@ -74,11 +76,11 @@ def combine(per_corner: list[tuple[float, LocationRays, list[Projection]]], eye,
     ``eye``, heaviest corner first."""
     eye = np.asarray(eye, np.float64)
     total = sum(w for w, _, _ in per_corner)
-    layers = list(dict.fromkeys(p.layer for _, _, projections in per_corner for p in projections))
+    keys = list(dict.fromkeys(p.key for _, _, projections in per_corner for p in projections))
     heaviest = per_corner[0][1]
     out = []
-    for layer in layers:
-        corners = [(w, rays.eye, p.dense()) for w, rays, ps in per_corner for p in ps if p.layer == layer]
+    for layer, image in keys:
+        corners = [(w, rays.eye, p.dense()) for w, rays, ps in per_corner for p in ps if p.key == (layer, image)]
         # Values where a corner does not see the point are NaN or meaningless: masked by ``valid``.
         step = np.stack([np.zeros_like(p.reflection_point) if p.eye_jacobian is None else
                          np.einsum("nij,j->ni", p.eye_jacobian, eye - e) for _, e, p in corners])
@@ -98,7 +100,7 @@ def combine(per_corner: list[tuple[float, LocationRays, list[Projection]]], eye,
         # in one map let the caller find triangles torn across a fold, a silhouette or two images.
         ci, cj, front = cam.project(np.nan_to_num(A_eye))
         pixel = np.where((shown & front)[:, None], np.stack([ci, cj], axis=1), np.nan)
-        out.append(Projection(layer, shown, A_eye, depth, virtual, pixel))
+        out.append(Projection(layer, shown, A_eye, depth, virtual, pixel, image=image))
     return out
 
 

@@ -8,6 +8,16 @@ neighbouring location). The answer is exact up to the ray map's interpolation, n
 a ray. A point is valid in a layer when the solution lies on a valid patch of that layer and
 on the segment (between its start on the reflector and its end on the box or next mirror).
 
+A layer may show a point more than once: where the reflection folds (a concave part's caustic,
+a saddle's rim) two images of opposite orientation meet inside one chart. Each solution has an
+*image*, the sign of the Newton Jacobian's determinant det [dX/dci, dX/dcj, R] (which way the
+map turns around the point): 0 where it is negative, as on a convex mirror, 1 where positive
+(the other side of a fold, or a concave mirror's inverted image). A layer keeps one answer
+per image, so both images of a fold are projected, and since the sign changes only where an
+image vanishes, neighbouring points and neighbouring locations find an image in the same slot
+(the blend pairs like with like). Seeds carry the determinant as a polynomial in the distance
+along their ray, so each image is started from its closest seed of that orientation.
+
 For first-order layers the solver also returns how the reflection point moves with the eye,
 dA/dE, by implicit differentiation of the same equations (the mirror's normals are recovered
 from the stored rays): morph.py uses it to make the blend between locations exact to second
@@ -43,6 +53,16 @@ TRIVIAL_SHARE = 1e-3
 # size of the reflector's (or chart's) hits around them: far points have octree seeds, and a
 # mirror cut into many charts would otherwise solve every point in every chart.
 NEAR_SHARE = 0.1
+# Answers per layer and point: one per orientation of the reflection map (see the docstring).
+IMAGES = 2
+# A point without an image tries the answers of this many points of its octree leaf that have
+# one (the nearest of them): a neighbour's image is a Newton step or two from its own.
+MATES = 8
+
+
+def image_keys(layers) -> list[tuple[tuple[int, ...], int]]:
+    """Every (layer, image) a location's projections can hold, layer by layer."""
+    return [(layer, image) for layer in layers for image in range(IMAGES)]
 
 
 @dataclass
@@ -66,20 +86,28 @@ class Projection:
     along: np.ndarray | None = None  # (N,) distance from the last bounce to the point
     index: np.ndarray | None = None  # compact: the rows held, of ``size``
     size: int | None = None
+    image: int = 0  # which of the layer's images (the module docstring)
+
+    @property
+    def key(self) -> tuple[tuple[int, ...], int]:
+        """(layer, image): what is blended and drawn as one."""
+        return self.layer, self.image
 
     def _arrays(self):
-        return [f.name for f in fields(self) if f.name not in ("layer", "index", "size") and getattr(self, f.name) is not None]
+        return [f.name for f in fields(self)
+                if f.name not in ("layer", "index", "size", "image") and getattr(self, f.name) is not None]
 
     def take(self, rows) -> "Projection":
         """The dense projection of the points ``rows`` only."""
-        return Projection(self.layer, **{k: getattr(self, k)[rows] for k in self._arrays()})
+        return Projection(self.layer, **{k: getattr(self, k)[rows] for k in self._arrays()}, image=self.image)
 
     def compact(self) -> "Projection":
         """The valid rows only (a compact projection)."""
         if self.index is not None:
             return self
         rows = np.nonzero(self.valid)[0]
-        return Projection(self.layer, **{k: getattr(self, k)[rows] for k in self._arrays()}, index=rows, size=len(self.valid))
+        return Projection(self.layer, **{k: getattr(self, k)[rows] for k in self._arrays()}, index=rows,
+                          size=len(self.valid), image=self.image)
 
     def dense(self) -> "Projection":
         """All ``size`` rows again (invalid ones NaN, or zero for the derivatives)."""
@@ -92,7 +120,7 @@ class Projection:
             full = np.full((self.size,) + a.shape[1:], fill, a.dtype)
             full[self.index] = a
             out[k] = full
-        return Projection(self.layer, **out)
+        return Projection(self.layer, **out, image=self.image)
 
 
 @dataclass
@@ -105,11 +133,12 @@ class _Solution:
     path_gradient: np.ndarray
     footprint: np.ndarray
     along: np.ndarray  # distance along the last segment
+    image: np.ndarray  # (n,) int8: the orientation of the map at the answer (module docstring)
 
     @classmethod
     def empty(cls, n):
         return cls(np.zeros(n, bool), np.full((n, 2), np.nan), np.full((n, 3), np.nan), np.full(n, np.nan),
-                   np.zeros((n, 3, 3)), np.zeros((n, 3)), np.full(n, np.nan), np.full(n, np.nan))
+                   np.zeros((n, 3, 3)), np.zeros((n, 3)), np.full(n, np.nan), np.full(n, np.nan), np.zeros(n, np.int8))
 
     def take(self, idx) -> "_Solution":
         return _Solution(**{f.name: getattr(self, f.name)[idx] for f in fields(self)})
@@ -118,11 +147,11 @@ class _Solution:
         for f in fields(self):
             getattr(self, f.name)[idx] = getattr(other, f.name)
 
-    def to_projection(self, layer, eye) -> Projection:
+    def to_projection(self, layer, eye, image: int = 0) -> Projection:
         d = self.reflection_point - eye
         unit = d / np.linalg.norm(d, axis=1, keepdims=True)
         return Projection(layer, self.valid, self.reflection_point, self.depth, eye + unit * self.depth[:, None],
-                          self.pixel, self.jacobian, self.path_gradient, self.footprint, self.along)
+                          self.pixel, self.jacobian, self.path_gradient, self.footprint, self.along, image=image)
 
 
 class LocationProjector:
@@ -139,6 +168,8 @@ class LocationProjector:
         # Seed segments component-major, for one gather per candidate: S.xyz, length, R.xyz.
         self.seed_table = np.ascontiguousarray(np.concatenate([f[t] for f in flat], axis=1).T, dtype=np.float32)
         self.seed_pixel = np.stack([(t % (w * w)) // w, t % w], axis=1).astype(np.float32)
+        self.seed_turn = self._seed_turns(t)
+        self.leaf_images = self._leaf_images()
         self._hit_boxes: dict[int, tuple] = {}
         # Per reflector, the first bounce's margin (charts.py); a seed of a later bounce is on it
         # where its pixel's first bounce is.
@@ -148,6 +179,42 @@ class LocationProjector:
             if p.reflector in self.margin:
                 on[i * w * w:(i + 1) * w * w] = self.margin[p.reflector].ravel()
         self.seed_margin = on[t]
+
+    def _seed_turns(self, texel) -> np.ndarray:
+        """(3, seeds) float32: the Newton determinant at each seed's texel as a polynomial in
+        the distance t along its ray, det [S_u + t R_u, S_v + t R_v, R] = c0 + c1 t + c2 t^2:
+        its sign at a point's foot on the seed is the orientation of the image it leads to."""
+        w = self.rays.size
+        if len(texel) == 0:
+            return np.zeros((3, 0), np.float32)
+        plane, ij = texel // (w * w), texel % (w * w)
+        i, j = ij // w, ij % w
+        layer = np.stack([p.layer for p in self.rays.planes])[plane, i, j].astype(np.int64)
+        cell, fu, fv = _cell(self.patches, np.maximum(layer, 0), i.astype(np.float32), j.astype(np.float32))
+        _, Su, Sv, R, Ru, Rv = _patch(self.patches.hot, cell, fu, fv)
+        with np.errstate(invalid="ignore"):
+            c = np.stack([_dot(Su, _cross(Sv, R)), _dot(Ru, _cross(Sv, R)) + _dot(Su, _cross(Rv, R)),
+                          _dot(Ru, _cross(Rv, R))])
+        return np.nan_to_num(c).astype(np.float32)
+
+    def _leaf_images(self) -> np.ndarray:
+        """(leaves * layers, IMAGES) bool: the (leaf, layer) lists a seed that may lead to that
+        image (its determinant takes that sign somewhere on its segment): where none does, a
+        point of the leaf is not searched for the image (a convex mirror's other image)."""
+        c = self.seed_turn
+        length = self.seed_table[3]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            vertex = np.clip(np.nan_to_num(-c[1] / (2 * c[2])), 0.0, length)
+        values = np.stack([c[0] + t * (c[1] + t * c[2]) for t in (np.zeros_like(length), length, vertex)])
+        can = np.stack([(values <= 0).any(axis=0), (values > 0).any(axis=0)], axis=1)  # (seeds, IMAGES)
+        offsets = self.octree.offsets.astype(np.int64)
+        per_entry = can[self.octree.entries.astype(np.int64)] if len(self.octree.entries) else np.zeros((0, IMAGES), bool)
+        counts = np.diff(offsets)
+        out = np.zeros((len(counts), IMAGES), bool)
+        has = np.nonzero(counts > 0)[0]
+        if len(has):
+            out[has] = np.logical_or.reduceat(per_entry, offsets[has], axis=0)
+        return out
 
     @property
     def layers(self) -> list[tuple[int, ...]]:
@@ -169,10 +236,9 @@ class LocationProjector:
             self._hit_boxes[reflector] = box
         return np.all((points >= box[0]) & (points <= box[1]), axis=1)
 
-    def closest_seeds(self, points: np.ndarray, layer: int, own: bool = False, leaves=None) -> tuple[np.ndarray, np.ndarray]:
-        """Per point, the closest seed segment of ``layer`` in its leaf (``own``: of those off
-        the margin; ``leaves``: the points' octree leaves, when known): (seed ordinal or -1,
-        distance)."""
+    def _candidates(self, points, layer: int, own: bool, leaves):
+        """The seeds of ``layer`` in the points' leaves (``own``: off the margin): per candidate
+        its point, seed ordinal, squared distance and the image it leads to."""
         leaves = self.octree.locate(points) if leaves is None else leaves
         owner, seed = self.octree.candidates(leaves, layer)
         if own:
@@ -182,50 +248,96 @@ class LocationProjector:
         w = np.take(np.ascontiguousarray(np.asarray(points).T, dtype=np.float32), owner, axis=1) - rows[0:3]
         t = np.minimum(np.maximum(_dot(w, rows[4:7]), 0.0), rows[3])
         d = w - t * rows[4:7]
-        first, dist2 = segmented_argmin(_dot(d, d), owner, len(points))
+        c = np.take(self.seed_turn, seed, axis=1)
+        image = ((c[0] + t * (c[1] + t * c[2])) > 0).astype(np.int8)
+        return owner, seed, _dot(d, d), image
+
+    def closest_seeds(self, points: np.ndarray, layer: int, own: bool = False, leaves=None,
+                      image: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Per point, the closest seed segment of ``layer`` in its leaf (``own``: of those off
+        the margin; ``leaves``: the points' octree leaves, when known; ``image``: of those
+        leading to that image): (seed ordinal or -1, distance)."""
+        owner, seed, d2, to = self._candidates(points, layer, own, leaves)
+        if image is not None:
+            d2 = np.where(to == image, d2, np.inf)
+        first, dist2 = segmented_argmin(d2, owner, len(points))
+        first = np.where(np.isfinite(dist2), first, -1)
         best = np.full(len(points), -1, np.int64)
         best[first >= 0] = seed[first[first >= 0]]
         return best, np.sqrt(dist2)
 
-    def project(self, points, guesses: dict | None = None, owner=None) -> list[Projection]:
-        """Project points in every layer of this location.
+    def _seed_starts(self, points, layer: int, leaves, own: bool = False, wanted=None) -> np.ndarray:
+        """(n, IMAGES, 2) ray-map starts: per point and image its closest seed of that image
+        (NaN: none; ``wanted`` (n, IMAGES): only there), from one pass over the candidates."""
+        wanted = np.ones((len(points), IMAGES), bool) if wanted is None else wanted
+        owner, seed, d2, to = self._candidates(points, layer, own, leaves)
+        out = np.full((len(points), IMAGES, 2), np.nan, np.float32)
+        for image in np.nonzero(wanted.any(axis=0))[0]:
+            first, dist2 = segmented_argmin(np.where((to == image) & wanted[owner, image], d2, np.inf), owner, len(points))
+            has = (first >= 0) & np.isfinite(dist2)
+            out[has, image] = self.seed_pixel[seed[first[has]]]
+        return out
 
-        ``guesses`` maps a layer tuple to (N, 2) ray-map coordinates to start from (NaN = none);
-        points without a guess, or whose guess does not converge, start from the octree, and in
-        a first-bounce layer, failing that, from their own place in the map (a point next to
-        the mirror is nearly its own reflection). ``owner`` (N,) names the reflector each point
-        lies on (-1: none); in a layer that ends on that reflector the point's trivial solution
-        is not kept (the renderer draws reflectors in reflections, as portals).
+    def project(self, points, guesses: dict | None = None, owner=None) -> list[Projection]:
+        """Project points in every layer of this location: IMAGES projections per layer, one
+        per image (image_keys order).
+
+        ``guesses`` maps a (layer, image) key to (N, 2) ray-map coordinates to start from (NaN =
+        none); an image not found from its guess is started from the closest seed of its
+        orientation in the point's octree leaf (where the leaf has seeds that may lead to it),
+        or, where the leaf lists none of that orientation, from the answer of a point in the same
+        leaf that has it (a seed's tube may miss a point where the rays fan out, a neighbour's
+        answer lies a step away), and in a first-bounce layer a point with no
+        image, failing that, from its own place in the map (a point next to the mirror is
+        nearly its own reflection). An answer fills the slot of the image it converged to.
+        ``owner`` (N,) names the reflector each point lies on (-1: none); in a layer that ends
+        on that reflector the point's trivial solution is not kept (the renderer draws
+        reflectors in reflections, as portals).
         """
         P = np.asarray(points, np.float64)
+        n = len(P)
         leaves = self.octree.locate(P)  # once for every layer
         out = []
         for l, layer in enumerate(self.layers):
-            start = np.full((len(P), 2), np.nan, np.float32)
-            if guesses is not None and layer in guesses:
-                start[:] = guesses[layer]
-            res = self._solve(P, l, start, leaves=leaves)
-            retry = np.nonzero(~res.valid & np.isfinite(start[:, 0]))[0]
-            if len(retry):
-                res.assign(retry, self._solve(P[retry], l, np.full((len(retry), 2), np.nan, np.float32),
-                                              leaves=leaves[retry]))
-            last = np.nonzero(~res.valid)[0]
+            images = [_Solution.empty(n) for _ in range(IMAGES)]
+            for image in range(IMAGES):
+                start = guesses.get((layer, image)) if guesses else None
+                if start is not None:
+                    run = np.nonzero(np.isfinite(start[:, 0]))[0]
+                    _fill(images, run, self._solve(P[run], l, start[run].astype(np.float32)))
+            # The images still missing where the point's leaf has seeds that may lead to them.
+            may = self.leaf_images[np.maximum(leaves, 0) * self.octree.n_layers + l] & (leaves >= 0)[:, None]
+            wanted = may & ~np.stack([s.valid for s in images], axis=1)
+            missing = np.nonzero(wanted.any(axis=1))[0]
+            unseeded = np.zeros_like(wanted)
+            if len(missing):
+                starts = self._seed_starts(P[missing], l, leaves[missing], wanted=wanted[missing])
+                unseeded[missing] = wanted[missing] & np.isnan(starts[..., 0])
+                for image in range(IMAGES):
+                    run = np.nonzero(~images[image].valid[missing] & np.isfinite(starts[:, image, 0]))[0]
+                    _fill(images, missing[run], self._solve(P[missing[run]], l, starts[run, image]))
+            for image in range(IMAGES):
+                start = _mate_starts(P, leaves, images[image], unseeded[:, image] & ~images[image].valid)
+                run = np.nonzero(np.isfinite(start[:, 0]))[0]
+                _fill(images, run, self._solve(P[run], l, start[run]))
+            last = np.nonzero(~np.logical_or.reduce([s.valid for s in images]))[0]
             if len(layer) == 1 and len(last):
                 last = last[self._near_mirror(P[last], layer[0])]
             if len(layer) == 1 and len(last):
                 ci, cj, front = self.rays.cameras[layer[0]].project(P[last])
                 last = last[front]
                 here = np.stack([ci[front], cj[front]], axis=1).astype(np.float32)
-                res.assign(last, self._solve(P[last], l, here))
-            res = self._own_images(P, l, res, leaves)
-            if owner is not None:
-                # Any reflector, not only the layer's last: a chart's map sees its neighbours' margins.
-                trivial = trivial_distance(self.octree.lo, self.octree.hi)
-                res.valid &= ~((np.asarray(owner) >= 0) & (res.along < trivial))
-            out.append(res.to_projection(layer, self.rays.eye))
+                _fill(images, last, self._solve(P[last], l, here))
+            for image, res in enumerate(images):
+                res = self._own_images(P, l, res, image, leaves)
+                if owner is not None:
+                    # Any reflector, not only the layer's last: a chart's map sees its neighbours' margins.
+                    trivial = trivial_distance(self.octree.lo, self.octree.hi)
+                    res.valid &= ~((np.asarray(owner) >= 0) & (res.along < trivial))
+                out.append(res.to_projection(layer, self.rays.eye, image))
         return out
 
-    def _own_images(self, P, l, res: _Solution, leaves) -> _Solution:
+    def _own_images(self, P, l, res: _Solution, image: int, leaves) -> _Solution:
         """Answers on a chart's margin replaced by the chart's own image where it has one.
 
         Across a seam at a fold (a bump's rim on a wavy sheet) a point has an image on each
@@ -238,9 +350,11 @@ class LocationProjector:
         marg = np.nonzero(res.valid & self._on_margin(res.pixel, k))[0]
         if len(marg) == 0:
             return res
-        again = self._solve(P[marg], l, np.full((len(marg), 2), np.nan, np.float32), own=True, leaves=leaves[marg])
-        better = again.valid & ~self._on_margin(again.pixel, k)
-        res.assign(marg[better], again.take(better))
+        start = self._seed_starts(P[marg], l, leaves[marg], own=True)[:, image]
+        run = np.nonzero(np.isfinite(start[:, 0]))[0]
+        again = self._solve(P[marg[run]], l, start[run])
+        better = again.valid & (again.image == image) & ~self._on_margin(again.pixel, k)
+        res.assign(marg[run[better]], again.take(better))
         return res
 
     def _on_margin(self, pixel, reflector: int) -> np.ndarray:
@@ -249,19 +363,41 @@ class LocationProjector:
         ij = np.clip(np.rint(np.nan_to_num(pixel)).astype(np.int64), 0, margin.shape[0] - 1)
         return margin[ij[:, 0], ij[:, 1]]
 
-    def _solve(self, P, l, start, own: bool = False, leaves=None) -> _Solution:
-        need = np.nonzero(np.isnan(start[:, 0]))[0]
-        if len(need):
-            seed, _ = self.closest_seeds(P[need], l, own, None if leaves is None else leaves[need])
-            start = start.copy()
-            start[need[seed >= 0]] = self.seed_pixel[seed[seed >= 0]]
-        sol = _Solution.empty(len(P))
-        run = np.nonzero(np.isfinite(start[:, 0]))[0]
-        if len(run):
-            layer = self.layers[l]
-            chain = [self.layers.index(layer[:j]) for j in range(1, len(layer) + 1)]
-            sol.assign(run, newton(self.patches, chain, P[run], start[run], self.rays.eye))
-        return sol
+    def _solve(self, P, l, start) -> _Solution:
+        """Newton from ``start`` (n, 2) for every row (all finite)."""
+        if len(P) == 0:
+            return _Solution.empty(0)
+        layer = self.layers[l]
+        chain = [self.layers.index(layer[:j]) for j in range(1, len(layer) + 1)]
+        return newton(self.patches, chain, P, start, self.rays.eye)
+
+
+def _mate_starts(P, leaves, sol: _Solution, missing) -> np.ndarray:
+    """(n, 2) starts for the points ``missing`` (bool): the answer in ``sol`` of the nearest of
+    up to MATES points of their octree leaf that have one (NaN: none)."""
+    start = np.full((len(P), 2), np.nan, np.float32)
+    solved = np.nonzero(sol.valid & (leaves >= 0))[0]
+    missing = np.nonzero(missing & (leaves >= 0))[0]
+    if len(solved) == 0 or len(missing) == 0:
+        return start
+    solved = solved[np.argsort(leaves[solved], kind="stable")]
+    first = np.searchsorted(leaves[solved], leaves[missing], "left")
+    count = np.minimum(np.searchsorted(leaves[solved], leaves[missing], "right") - first, MATES)
+    has = count > 0
+    missing, first, count = missing[has], first[has], count[has]
+    pair = np.repeat(np.arange(len(missing)), count)
+    mate = solved[first[pair] + np.arange(len(pair)) - np.repeat(np.cumsum(count) - count, count)]
+    d = P[missing[pair]] - P[mate]
+    best, _ = segmented_argmin(np.einsum("ij,ij->i", d, d), pair, len(missing))
+    start[missing] = sol.pixel[mate[best]]
+    return start
+
+
+def _fill(images: list[_Solution], rows, sol: _Solution):
+    """Put each valid answer of ``sol`` (for ``rows``) in its image's slot where that is empty."""
+    for image, slot in enumerate(images):
+        take = np.nonzero(sol.valid & (sol.image == image) & ~slot.valid[rows])[0]
+        slot.assign(rows[take], sol.take(take))
 
 
 def trivial_distance(lo, hi) -> float:
@@ -381,6 +517,7 @@ def newton(table: PatchTable, chain: list[int], P, start, eye) -> _Solution:
         F = P32 - pt.S - t * pt.R
         Ju, Jv = pt.Su + t * pt.Ru, pt.Sv + t * pt.Rv
         footprint = np.sqrt(np.minimum(_dot(Ju, Ju), _dot(Jv, Jv)))
+        image = (_dot(Ju, _cross(Jv, pt.R)) > 0).astype(np.int8)
         along = t * np.sqrt(_dot(pt.R, pt.R))
         valid = (pt.ok & (np.sqrt(_dot(F, F)) <= RESIDUAL_PIXELS * footprint)
                  & (along >= -footprint) & (along <= pt.length + footprint))
@@ -392,7 +529,8 @@ def newton(table: PatchTable, chain: list[int], P, start, eye) -> _Solution:
         valid &= np.isfinite(depth) & np.isfinite(A).all(axis=0) & np.isfinite(jac).all(axis=(0, 1))
     return _Solution(valid, np.stack([ci, cj], axis=1).astype(np.float64), A.T.astype(np.float64),
                      depth.astype(np.float64), np.nan_to_num(jac.transpose(2, 0, 1)).astype(np.float64),
-                     np.nan_to_num(grad.T).astype(np.float64), footprint.astype(np.float64), along.astype(np.float64))
+                     np.nan_to_num(grad.T).astype(np.float64), footprint.astype(np.float64), along.astype(np.float64),
+                     image)
 
 
 def pixel_gradient(table: PatchTable, layer: int, P, pixel) -> np.ndarray:

@@ -18,6 +18,7 @@ import numpy as np
 from . import cacheschema as schema
 from .cacheschema import Int
 from .derived import Derived, key_of
+from .projection import IMAGES, image_keys
 from .reach import RESOLUTION, Reach
 from .subdivision import MAX_SLOTS, ReflectedMesh, chunked, map_views, subdivide
 
@@ -30,7 +31,7 @@ MAX_EDGE_SHARE = 1 / 48
 # not the middle and all eight.
 MANY_LAYERS = 8
 # What an item's key covers besides its inputs: change it when refinement changes its answer.
-_RECIPE = ("refined", 1, MIN_EDGE_SHARE, MAX_EDGE_SHARE, MANY_LAYERS, MAX_SLOTS)
+_RECIPE = ("refined", 1, MIN_EDGE_SHARE, MAX_EDGE_SHARE, MANY_LAYERS, MAX_SLOTS, IMAGES)
 _META = {"triangles": Int(), "culled": Int()}
 
 
@@ -53,6 +54,7 @@ def refine(cache, mesh: ReflectedMesh, owner: np.ndarray | None = None) -> Refle
     g = cache.grid
     n = np.asarray(g.shape) - 1
     layers = cache.layers
+    keys = image_keys(layers)
     corners = [(0, 0, 0), (1, 1, 1)] if len(layers) > MANY_LAYERS else list(np.ndindex(2, 2, 2))
     probes = sorted({int(g.index(n // 2))} | {int(g.index(n * np.array(c))) for c in corners})
     attributes = dict(mesh.attributes)
@@ -62,7 +64,7 @@ def refine(cache, mesh: ReflectedMesh, owner: np.ndarray | None = None) -> Refle
     def views(points, attrs):
         # A midpoint's owner is its edge's: both ends on one reflector, or -1 with -1.
         who = np.rint(attrs["owner"][:, 0]).astype(np.int64)
-        return map_views(cache.project_at(points, probes, who), layers, len(points))
+        return map_views(cache.project_at(points, probes, who), keys, len(points))
 
     diagonal = float(np.linalg.norm(cache.box[1] - cache.box[0]))
     fine = subdivide(ReflectedMesh(mesh.positions, mesh.triangles, attributes, mesh.labels), chunked(views),

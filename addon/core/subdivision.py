@@ -200,12 +200,12 @@ def _split(T, m):
     return np.concatenate(out), np.concatenate(parent)
 
 
-def map_views(per_location, layers, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def map_views(per_location, keys, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Projections of n points at some locations (one list per location, empty where the
     location sees no reflector) as subdivide's views: per point the slots of the (location,
-    layer) views that show it, at most MAX_SLOTS (the first ones), as (view id (n, M), pixel
-    coordinates (n, M, 2), ray spacing (n, M))."""
-    seen = [(k * len(layers) + layers.index(p.layer), p) for k, projections in enumerate(per_location)
+    layer, image) views that show it (``keys``: every (layer, image)), at most MAX_SLOTS (the
+    first ones), as (view id (n, M), pixel coordinates (n, M, 2), ray spacing (n, M))."""
+    seen = [(k * len(keys) + keys.index(p.key), p) for k, projections in enumerate(per_location)
             for p in projections if p.valid.any()]
     count = np.zeros(n, np.int64)
     for _, p in seen:

@@ -39,24 +39,24 @@ def _bind_blend(corners, params, sh):
 
 @dataclass
 class CpuCell:
-    """One cell's static draw data on the GPU: per part and layer the corner projections and
-    the kept triangles' batches, and one blend uniform buffer per layer."""
+    """One cell's static draw data on the GPU: per part and (layer, image) the corner
+    projections and the kept triangles' batches, and one blend uniform buffer per key."""
 
     key: tuple
     generation: int  # of the scene's parts it was made from
-    pieces: list  # (layer, corner texture, [(batch, surface)]) of every ready part
+    pieces: list  # ((layer, image), corner texture, [(batch, surface)]) of every ready part
     parts: frozenset  # the keys of the parts it draws
     complete: bool  # every part of the scene is in it
-    params: dict = field(default_factory=dict)  # layer -> uniform buffer
+    params: dict = field(default_factory=dict)  # (layer, image) -> uniform buffer
 
     def items(self, cache, cell, eye) -> list[DrawItem]:
         values = cell_values(cache.grid.locations()[cell.corners], cell.weights, eye)
-        for layer, params in self.params.items():
+        for (layer, _), params in self.params.items():
             params.update(gpu.types.Buffer("FLOAT", BLEND_PARAMS.floats,
                                            BLEND_PARAMS.pack(cell=values, agree_angle=agree_angle(cache, cell, layer))))
         sh = shaders.reflected_blend()
-        return [DrawItem(batch, layer, surface, sh, partial(_bind_blend, corners, self.params[layer]))
-                for layer, corners, batches in self.pieces for batch, surface in batches]
+        return [DrawItem(batch, key[0], surface, sh, partial(_bind_blend, corners, self.params[key]))
+                for key, corners, batches in self.pieces for batch, surface in batches]
 
 
 class CpuPart:
@@ -89,7 +89,7 @@ class CpuPart:
         return future
 
     def upload(self, key, plan) -> list:
-        """The cell's pieces on the GPU: (layer, corner texture, [(batch, surface)]) per layer."""
+        """The cell's pieces on the GPU: (key, corner texture, [(batch, surface)]) per (layer, image)."""
         pieces = self.uploads.get(key)
         if pieces is None:
             pieces = self.uploads[key] = [self._upload(*p) for p in plan]
@@ -104,7 +104,7 @@ class CpuPart:
         self.plans.clear()
         self.uploads.clear()
 
-    def _upload(self, layer, texels, keep, used):
+    def _upload(self, key, texels, keep, used):
         m = self.geometry.mesh
         vbo = gpu.types.GPUVertBuf(self._format, len(used))  # row k of the corners texture is vertex used[k]
         for name, values in (("pos", m.positions), ("nor", m.attributes["normal"]), ("uv", m.attributes["uv"])):
@@ -117,27 +117,27 @@ class CpuPart:
             if len(tris):
                 ibo = gpu.types.GPUIndexBuf(type="TRIS", seq=tris.astype(np.int32))
                 batches.append((gpu.types.GPUBatch(type="TRIS", buf=vbo, elem=ibo), self.geometry.surfaces[g]))
-        return layer, row_texture(texels), batches
+        return key, row_texture(texels), batches
 
     def _plan(self, corners) -> list[tuple]:
-        """What a cell draws of this part, per layer: (layer, corner projections, triangles
-        kept, the vertices they use)."""
+        """What a cell draws of this part, per (layer, image): (key, corner projections,
+        triangles kept, the vertices they use)."""
         by_index = {i: self.points.at(i) for i in dict.fromkeys(corners.tolist())}
         locations = self.cache.grid.locations()
-        layers = sorted({p.layer for ps in by_index.values() for p in ps}, key=lambda l: (len(l), l))
+        keys = sorted({p.key for ps in by_index.values() for p in ps}, key=lambda k: (len(k[0]), k))
         T = self.geometry.mesh.triangles
-        if not layers or len(T) == 0:
+        if not keys or len(T) == 0:
             return []
         # The blend at the cell's centre: a triangle whose vertices show different images of
         # themselves there is torn even where no single corner sees all three.
-        centre = {p.layer: p for p in self.points.morph(locations[corners].mean(axis=0))}
+        centre = {p.key: p for p in self.points.morph(locations[corners].mean(axis=0))}
         plan = []
-        for layer in layers:
+        for key in keys:
             per_corner = []
             seen = np.zeros(len(self.geometry.mesh.positions), bool)
-            torn = straddling(T, centre[layer].pixel) if layer in centre else np.zeros(len(T), bool)
+            torn = straddling(T, centre[key].pixel) if key in centre else np.zeros(len(T), bool)
             for index in corners.tolist():
-                p = next((q.dense() for q in by_index[index] if q.layer == layer), None)
+                p = next((q.dense() for q in by_index[index] if q.key == key), None)
                 per_corner.append((locations[index], p))
                 if p is not None:
                     seen |= p.valid
@@ -146,7 +146,7 @@ class CpuPart:
             if keep.any():
                 # The layer's own vertices only: a chart shows a few of the scene's.
                 used = np.unique(T[keep])
-                plan.append((layer, corner_projections([(e, None if p is None else p.take(used)) for e, p in per_corner]),
+                plan.append((key, corner_projections([(e, None if p is None else p.take(used)) for e, p in per_corner]),
                              keep, used))
         return plan
 
@@ -203,9 +203,9 @@ class CpuScene:
             uploaded |= cell.cell not in part.uploads
             pieces += part.upload(cell.cell, part.plans[cell.cell].result())
         params = {}
-        for layer, _, _ in pieces:
-            if layer not in params:
-                params[layer] = gpu.types.GPUUniformBuf(gpu.types.Buffer("FLOAT", BLEND_PARAMS.floats,
+        for key, _, _ in pieces:
+            if key not in params:
+                params[key] = gpu.types.GPUUniformBuf(gpu.types.Buffer("FLOAT", BLEND_PARAMS.floats,
                                                                          np.zeros(BLEND_PARAMS.floats, np.float32)))
         self.cells_prepared += uploaded
         return CpuCell(cell.cell, self.generation, pieces, parts, len(parts) == len(self.parts), params)

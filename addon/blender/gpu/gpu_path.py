@@ -41,7 +41,7 @@ class GpuLayerData:
 
 
 class GpuCell:
-    """The textures of one cell's 8 corners, per layer, and its uniforms but the frame's."""
+    """The textures of one cell's 8 corners, per (layer, image), and its uniforms but the frame's."""
 
     def __init__(self, cache, locations: GpuLocations, cell):
         self.key = cell.cell
@@ -49,7 +49,7 @@ class GpuCell:
         fine_lo, fine_hi = locations.fine
         corners = cell.corners.tolist()
         per_location = {i: locations.at(i) for i in dict.fromkeys(corners)}
-        self.layers = sorted({l for d in per_location.values() for l in d}, key=lambda l: (len(l), l))
+        self.keys = sorted({k for d in per_location.values() for k in d}, key=lambda k: (len(k[0]), k))
         w = cache.sizes["W"]  # a chart-cut mirror's maps are smaller than the setting
         # A corner without the layer: no valid cell.
         empty_maps = RAY_SEGMENT.pack(start=np.zeros((w * w, 3)), path_before=np.zeros(w * w),
@@ -57,10 +57,11 @@ class GpuCell:
         empty_maps = np.moveaxis(empty_maps.reshape(w, w, -1, 4), 2, 0)
         empty_seeds = np.zeros((2,) + (SEED_GRID,) * 3 + (SEED_CELL.texels, 4), np.float32)
         self.data: dict[tuple, GpuLayerData] = {}
-        for layer in self.layers:
-            path = [layer[:k] for k in range(1, len(layer) + 1)]  # first bounce first
-            maps = [per_location[i][l].segments if l in per_location[i] else empty_maps for i in corners for l in path]
-            seeds = [per_location[i][layer].seeds if layer in per_location[i] else empty_seeds for i in corners]
+        for key in self.keys:
+            layer, image = key
+            path = [(layer[:k], 0) for k in range(1, len(layer) + 1)]  # first bounce first (every image's maps)
+            maps = [per_location[i][k].segments if k in per_location[i] else empty_maps for i in corners for k in path]
+            seeds = [per_location[i][key].seeds if key in per_location[i] else empty_seeds for i in corners]
             # Seeds of all corners stacked along z (coarse grids, then fine ones); each cell's
             # texels side by side along x.
             s = np.stack(seeds, axis=1)  # (2, 8, G, G, G, texels, 4) as [grid, corner, z, y, x, k]
@@ -68,10 +69,10 @@ class GpuCell:
             params = MORPH_PARAMS.pack(
                 cell=cell_values(np.zeros((CELL_CORNERS, 3)), cell.weights, np.zeros(3)),
                 camera=camera_values([cache.location(i).rays.cameras[layer[0]] for i in corners]),
-                has_layer=np.array([float(layer in per_location[i]) for i in corners]), box_lo=box_lo, box_hi=box_hi,
+                has_layer=np.array([float(key in per_location[i]) for i in corners]), box_lo=box_lo, box_hi=box_hi,
                 fine_lo=fine_lo, fine_hi=fine_hi, vertex_count=0, bounces=len(layer),
-                trivial_distance=projection.trivial_distance(box_lo, box_hi), agree_angle=0.0)
-            self.data[layer] = GpuLayerData(array_texture(np.concatenate(maps)), volume_texture(s), params)
+                trivial_distance=projection.trivial_distance(box_lo, box_hi), agree_angle=0.0, image=image)
+            self.data[key] = GpuLayerData(array_texture(np.concatenate(maps)), volume_texture(s), params)
 
 
 @dataclass
@@ -82,7 +83,7 @@ class GpuMesh:
     vertices: object  # row texture of MeshVertex records
     triangles: object  # row texture of MeshTriangle records
     batch: object  # non-indexed, 3 vertices per triangle
-    outputs: dict  # layer -> row image of MorphedVertex records, written by the compute morph
+    outputs: dict  # (layer, image) -> row image of MorphedVertex records, written by the compute morph
 
     @classmethod
     def upload(cls, geometry: Geometry) -> "GpuMesh":
@@ -98,10 +99,10 @@ class GpuMesh:
     def count(self) -> int:
         return len(self.geometry.mesh.positions)
 
-    def output(self, layer):
-        if layer not in self.outputs:
-            self.outputs[layer] = row_image(self.count * MORPHED_VERTEX.texels)
-        return self.outputs[layer]
+    def output(self, key):
+        if key not in self.outputs:
+            self.outputs[key] = row_image(self.count * MORPHED_VERTEX.texels)
+        return self.outputs[key]
 
 
 class GpuScene:
@@ -158,20 +159,21 @@ class GpuScene:
             self.prefetched.cancel()  # the neighbours' data, if not started yet
 
     def morph(self, gpu_cell: GpuCell, cell, eye, meshes) -> list[DrawItem]:
-        """Dispatch the morph of every (mesh, matrix) for each layer and return what to draw."""
+        """Dispatch the morph of every (mesh, matrix) for each (layer, image) and return what to draw."""
         cache = self.cache
         values = cell_values(cache.grid.locations()[cell.corners], cell.weights, eye)
         sh = shaders.morph_compute()
         drawn = shaders.reflected_morphed()
         items = []
-        for layer in gpu_cell.layers:
-            data = gpu_cell.data[layer]
+        for key in gpu_cell.keys:
+            layer = key[0]
+            data = gpu_cell.data[key]
             params = data.params
             MORPH_PARAMS.set(params, cell=values, agree_angle=agree_angle(cache, cell, layer))
             for gmesh, matrix in meshes:
                 MORPH_PARAMS.set(params, vertex_count=gmesh.count)
                 self._params.update(gpu.types.Buffer("FLOAT", MORPH_PARAMS.floats, params))
-                output = gmesh.output(layer)
+                output = gmesh.output(key)
                 sh.bind()
                 sh.uniform_block("P", self._params)
                 sh.uniform_float("model", as_matrix(matrix))

@@ -7,7 +7,8 @@
 
 /* As LocationProjector.project with guesses: from the previous corner's answer moved into this
    corner's map, else from the seed grid, else (first bounce) from the point's own place in the
-   map; a point of the layer's last reflector is not its own image (projection.TRIVIAL_SHARE). */
+   map; a point of the layer's last reflector is not its own image (projection.TRIVIAL_SHARE).
+   Only an answer of the dispatch's image counts (P.image; the seed grid is that image's). */
 Corner project_at(int c, vec3 x, bool have_previous, vec3 previous, int owner)
 {
   float size = float(textureSize(maps, 0).x);
@@ -34,6 +35,7 @@ Corner project_at(int c, vec3 x, bool have_previous, vec3 previous, int owner)
   k.ok = false;
   for (int i = 0; i < n && !k.ok; i++) {
     k = newton(c * P.bounces, P.bounces, x, starts[i], P.cell.location[c].xyz);
+    k.ok = k.ok && k.image == P.image;  /* the other image is the other slot's */
   }
   // On any reflector, not only the layer's last: a chart's map also sees its neighbours' margins.
   k.ok = k.ok && !(owner >= 0 && k.along < P.trivial_distance);

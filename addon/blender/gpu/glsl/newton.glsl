@@ -5,6 +5,7 @@ struct Corner {
   vec3 A;       /* the reflection point, on the first reflector */
   float after;  /* path length from A on to the point (morph.path_after) */
   float along;  /* distance from the last bounce to the point */
+  int image;    /* projection's image: 1 where det [Ju, Jv, R] > 0 */
   mat3 J;       /* d A / d eye */
   vec3 grad;    /* d after / d eye */
 };
@@ -47,6 +48,7 @@ Corner newton(int first, int bounces, vec3 x, vec2 uv, vec3 eye)
   float footprint = sqrt(min(dot(Ju, Ju), dot(Jv, Jv)));
   k.pixel = uv;
   k.along = t * length(pt.R);
+  k.image = dot(Ju, cross(Jv, pt.R)) > 0.0 ? 1 : 0;
   k.ok = pt.ok && length(F) <= RESIDUAL_PIXELS * footprint && k.along >= -footprint && k.along <= pt.len + footprint;
   if (!k.ok) {
     return k;
