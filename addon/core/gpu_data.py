@@ -72,8 +72,9 @@ def seed_centres(box, grid: int = SEED_GRID) -> np.ndarray:
 
 def gpu_layers(projector: LocationProjector, fine, grid: int = SEED_GRID) -> list[GpuLayer]:
     """One GpuLayer per (layer, image) key (projection.image_keys order) but for an image other
-    than the first that no seed cell leads to (a convex mirror's): the images of a layer share
-    its ray maps. ``fine``: the box of the fine seed grid (fine_box)."""
+    than the first that no seed cell's centre has (a convex mirror's: a dispatch per frame
+    saved): the images of a layer share its ray maps. ``fine``: the box of the fine seed grid
+    (fine_box)."""
     boxes = [(projector.octree.lo, projector.octree.hi), fine]
     centres = np.concatenate([seed_centres(b, grid) for b in boxes])
     table = projector.patches
@@ -93,7 +94,7 @@ def gpu_layers(projector: LocationProjector, fine, grid: int = SEED_GRID) -> lis
         seed, _ = projector.closest_seeds(centres[rest], l, image=p.image)
         has = seed >= 0
         start[rest[has]], status[rest[has]] = projector.seed_pixel[seed[has]], SEED_CLOSEST
-        if p.image > 0 and not (status > SEED_NONE).any():
+        if p.image > 0 and not v.any():
             continue
         seeds = SEED_CELL.pack(pixel=start, status=status, pixel_gradient=gradient)
         out.append(GpuLayer(p.key, segments[l], seeds.reshape((2,) + (grid,) * 3 + seeds.shape[1:])))
