@@ -10,8 +10,10 @@ from blender_support import bpy_ready
 pytestmark = pytest.mark.slow  # Cycles renders and the eight scenes' caches: make test-slow
 
 PATHS = ("CPU", "GPU")
-# The general mirrors are cut into up to 24 charts, each a layer the GPU path morphs per frame:
-# held against Cycles on the CPU path here (the paths' parity is tests/test_gpu_parity.py's).
+# The general mirrors are cut into up to 24 charts, each with up to two images (projection.py),
+# each a layer the GPU path morphs per frame: held against Cycles on the CPU path here (the GPU
+# path's preparation would double the suite's 20 minutes; the paths' parity is
+# tests/test_gpu_parity.py's, the GPU path's figures are the README's).
 GENERAL_PATHS = ("CPU",)
 SIZE = (320, 180)
 # (scene, frames, least recall: share of mirror pixels within 1 px of Cycles)
@@ -26,15 +28,17 @@ CASES = [
 # Issue 11's general mirrors, at validation.measure's frames (between sampling locations) and
 # size: what reflection morphing must reach on each (recall and precision at 1 px).
 GENERAL_TARGET = 0.97
-# With charts (charts.py), CPU path, one frame mid-cell at validation.measure's size, 2026-12-18
-# (before charts: bowl 34.4% / 41.5%, wavy sheet 13.5% / 38.6%, vase 71.4% / 93.6%, knot 28.1% /
-# 74.7%): bowl 73.3% / 73.7%, wavy sheet 53.3% / 79.2%, vase 74.1% / 92.3%, knot 58.4% / 81.0%,
-# asserted ~7 points below: (scene, recall, precision).
+# With charts (charts.py) and two images per layer, one frame mid-cell, 320x180, 2026-12-18, CPU /
+# GPU path, recall then precision (one image per layer, CPU path at validation.measure's size:
+# bowl 73.3% / 73.7%, wavy sheet 53.3% / 79.2%, vase 74.1% / 92.3%, knot 58.4% / 81.0%): bowl
+# 75.3 / 77.4%, 77.0 / 76.7%; wavy sheet 59.9 / 59.0%, 85.2 / 85.1%; vase 76.2 / 77.0%,
+# 96.7 / 96.8%; knot 61.1 / 61.2%, 88.9 / 90.7%; asserted ~7 points below the CPU path's:
+# (scene, recall, precision).
 GENERAL_FLOORS = [
-    ("bowl", 0.66, 0.66),
-    ("wavy_sheet", 0.46, 0.72),
-    ("vase", 0.66, 0.84),
-    ("knot", 0.50, 0.72),
+    ("bowl", 0.68, 0.70),
+    ("wavy_sheet", 0.53, 0.78),
+    ("vase", 0.69, 0.89),
+    ("knot", 0.54, 0.82),
 ]
 
 
@@ -47,8 +51,8 @@ def results(tmp_path_factory):
     for name, frames, _ in CASES:
         out[name] = measure_scene(name, tmp_path_factory.mktemp(name), frames, SIZE, methods=(*PATHS, "envmap"))
     for name, _, _ in GENERAL_FLOORS:
-        # One frame mid-cell (`make mirrors` measures three): each frame is a cell's plan of ~40
-        # layers. What the balls show is seen by Cycles alone, at all three.
+        # One frame mid-cell (`make mirrors` measures three): each frame is a cell's plan of ~80
+        # layers and images. What the balls show is seen by Cycles alone, at all three.
         out[name] = measure_scene(name, tmp_path_factory.mktemp(name), methods=GENERAL_PATHS, count=1)
         out[name, "seen"] = measure_scene(name, tmp_path_factory.mktemp(name), methods=())
     return out
