@@ -273,7 +273,8 @@ class LocationProjector:
         owner, seed, d2, to = self._candidates(points, layer, own, leaves)
         out = np.full((len(points), IMAGES, 2), np.nan, np.float32)
         for image in np.nonzero(wanted.any(axis=0))[0]:
-            first, dist2 = segmented_argmin(np.where((to == image) & wanted[owner, image], d2, np.inf), owner, len(points))
+            mine = np.where((to == image) & wanted[owner, image], d2, np.inf)
+            first, dist2 = segmented_argmin(mine, owner, len(points))
             has = (first >= 0) & np.isfinite(dist2)
             out[has, image] = self.seed_pixel[seed[first[has]]]
         return out
@@ -285,10 +286,10 @@ class LocationProjector:
         ``guesses`` maps a (layer, image) key to (N, 2) ray-map coordinates to start from (NaN =
         none); an image not found from its guess is started from the closest seed of its
         orientation in the point's octree leaf (where the leaf has seeds that may lead to it),
-        or, where the leaf lists none of that orientation, from the answer of a point in the same
-        leaf that has it (a seed's tube may miss a point where the rays fan out, a neighbour's
-        answer lies a step away), and in a first-bounce layer a point with no
-        image, failing that, from its own place in the map (a point next to the mirror is
+        or, where the leaf lists none of that orientation, from the answer of a point in the
+        same leaf that has it (a seed's tube may miss a point where the rays fan out, a
+        neighbour's answer lies a step away); in a first-bounce layer a point with no image,
+        failing that, starts from its own place in the map (a point next to the mirror is
         nearly its own reflection). An answer fills the slot of the image it converged to.
         ``owner`` (N,) names the reflector each point lies on (-1: none); in a layer that ends
         on that reflector the point's trivial solution is not kept (the renderer draws
