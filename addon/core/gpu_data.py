@@ -1,6 +1,7 @@
 """Data laid out for the GPU as gpu_layout.py declares it (numpy only).
 
-Per location, layer and image (GpuLayer; GpuLocations computes them once per location and keeps them):
+Per location, layer and image (GpuLayer; GpuLocations computes them once per location and
+keeps them):
 - ``segments`` (TEXELS_PER_RAY_SEGMENT, W, W, 4): the layer's ray map as RaySegment texels,
   one array-texture layer per texel of the record: the halo-grown texels of patches.py, the
   length flagged (flag_invalid) where the patch cell that starts at the texel is not valid
@@ -88,14 +89,14 @@ def gpu_layers(projector: LocationProjector, fine, grid: int = SEED_GRID) -> lis
         start = np.zeros((len(centres), 2), np.float32)
         gradient = np.zeros((len(centres), 2, 3), np.float32)
         v = p.valid
+        if p.image > 0 and not v.any():
+            continue
         start[v], status[v] = p.pixel[v], SEED_SOLVED
         gradient[v] = pixel_gradient(table, l, centres[v], p.pixel[v])
         rest = np.nonzero(~v)[0]
         seed, _ = projector.closest_seeds(centres[rest], l, image=p.image)
         has = seed >= 0
         start[rest[has]], status[rest[has]] = projector.seed_pixel[seed[has]], SEED_CLOSEST
-        if p.image > 0 and not v.any():
-            continue
         seeds = SEED_CELL.pack(pixel=start, status=status, pixel_gradient=gradient)
         out.append(GpuLayer(p.key, segments[l], seeds.reshape((2,) + (grid,) * 3 + seeds.shape[1:])))
     return out
@@ -113,8 +114,8 @@ def ray_segments(table: PatchTable, l: int) -> np.ndarray:
 
 
 class GpuLocations:
-    """Each location's GpuLayers (by (layer, image)), computed on first use, or in the background ahead
-    of the eye, and kept for the ``capacity`` most recently used locations."""
+    """Each location's GpuLayers (by (layer, image)), computed on first use, or in the
+    background ahead of the eye, and kept for the ``capacity`` most recently used locations."""
 
     def __init__(self, cache, capacity: int = 32):
         self.cache = cache

@@ -351,7 +351,9 @@ class LocationProjector:
         marg = np.nonzero(res.valid & self._on_margin(res.pixel, k))[0]
         if len(marg) == 0:
             return res
-        start = self._seed_starts(P[marg], l, leaves[marg], own=True)[:, image]
+        only = np.zeros((len(marg), IMAGES), bool)
+        only[:, image] = True
+        start = self._seed_starts(P[marg], l, leaves[marg], own=True, wanted=only)[:, image]
         run = np.nonzero(np.isfinite(start[:, 0]))[0]
         again = self._solve(P[marg[run]], l, start[run])
         better = again.valid & (again.image == image) & ~self._on_margin(again.pixel, k)
