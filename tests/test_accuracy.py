@@ -53,8 +53,10 @@ def test_morph_at_a_location_equals_projection(sphere_cache, sphere_scene):
     (m,) = sphere_cache.morph(P, eye)
     (p,) = sphere_cache.project(P, 13)
     assert np.array_equal(m.valid, p.valid)
-    assert np.allclose(m.reflection_point[m.valid], p.reflection_point[p.valid], atol=1e-9)
-    assert np.allclose(m.depth[m.valid], p.depth[p.valid], atol=1e-9)
+    # The morph's polish solves again at the eye, in float32 as the projection does: the same
+    # answers to float32 round-off (at most a hundredth of a pixel here).
+    assert np.allclose(m.reflection_point[m.valid], p.reflection_point[p.valid], atol=5e-5)
+    assert np.allclose(m.depth[m.valid], p.depth[p.valid], atol=5e-5)
 
 
 def test_virtual_point_is_on_the_eye_ray_at_the_path_length(sphere_cache, sphere_scene):
@@ -151,20 +153,28 @@ def test_no_patch_across_an_occlusion_edge(tmp_path):
 
 def test_blend_keeps_to_one_image(sphere_cache, sphere_scene):
     """Corners that found another image of a point (here: their answers moved far across the
-    mirror) count as not seeing it, rather than pulling the blend between the two images."""
+    mirror) count as not seeing it, rather than pulling the blend between the two images; where
+    only they see it, the polish at the eye still solves it from their answer, to the point's
+    one image."""
     P = sphere_scene.points(5_000)
     eye = np.array([4.8, 0.1, 0.4])
     # The sphere's one layer, its first image (a convex mirror has no other).
-    per_corner = [(w, sphere_cache.location(i).rays, ps[0]) for w, i, ps in sphere_cache.static(P).corners(eye)]
+    per_corner = [(w, sphere_cache.location(i), ps[0]) for w, i, ps in sphere_cache.static(P).corners(eye)]
     light = range(len(per_corner) - 3, len(per_corner))  # the three lightest corners
 
     def blend(change):
         return morph.combine([(w, rays, [change(p) if k in light else p]) for k, (w, rays, p) in enumerate(per_corner)],
-                             eye)[0]
+                             eye, P)[0]
 
     everyone = blend(lambda p: p)
     moved = blend(lambda p: replace(p, reflection_point=p.reflection_point + [0.0, 0.0, 0.6]))
     unseen = blend(lambda p: replace(p, valid=np.zeros_like(p.valid)))
     assert unseen.valid.sum() > 0.95 * everyone.valid.sum()
-    assert np.array_equal(moved.valid, unseen.valid)
-    assert np.allclose(moved.virtual_point[moved.valid], unseen.virtual_point[unseen.valid], atol=1e-9)
+    # Where the corners left alone hold most of the weight, the moved ones are outvoted.
+    alone = sum(w * p.dense().valid for k, (w, _, p) in enumerate(per_corner) if k not in light)
+    both = unseen.valid & (alone >= 0.5 * sum(w for w, _, _ in per_corner))
+    assert both.sum() > 0.9 * unseen.valid.sum()
+    assert moved.valid[both].all()
+    assert np.allclose(moved.virtual_point[both], unseen.virtual_point[both], atol=1e-9)
+    only_moved = moved.valid & ~unseen.valid
+    assert np.allclose(moved.virtual_point[only_moved], everyone.virtual_point[only_moved], atol=1e-5)

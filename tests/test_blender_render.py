@@ -271,7 +271,7 @@ def test_every_shader_reports_exactly_the_inputs_its_batches_fill():
     ensure_gpu()
     surface = ["nor", "pos", "uv"]
     filled = {shaders.diffuse: surface, shaders.reflector_id: ["pos"], shaders.mirror: ["pos"],
-              shaders.reflected_virtual: ["drop", "nor", "pos", "uv", "world"], shaders.reflected_blend: surface,
+              shaders.reflected_virtual: ["drop", "nor", "pos", "uv", "world"], shaders.reflected_blend: ["nor", "owner", "pos", "uv"],
               shaders.reflected_morphed: ["corner"], shaders.morph_compute: [], envmap.mirror_shader: ["nor", "pos"]}
     made = {f for module in (shaders, envmap) for f in vars(module).values() if hasattr(f, "cache_info")}
     assert made == set(filled), sorted(f.__name__ for f in made ^ set(filled))

@@ -1,6 +1,6 @@
 """The GLSL functions against their numpy counterparts, one by one, on shared test vectors (the
 harness: gpu_parity.py): ray-map coordinates, patch evaluation with the map's border, Newton
-from a fixed start (1, 2 and 3 bounces), the eye derivative (1 to 4 bounces), the corner blend,
+from a fixed start (1, 2 and 3 bounces), Newton at an eye off the location, the eye derivative (1 to 4 bounces), the corner blend,
 the straddle test and the texel records. Each check also fails when one side alone changes a
 constant or a formula: the perturbation tests show the harness notices."""
 
@@ -220,6 +220,59 @@ def test_harness_sees_a_changed_numpy_constant(harness, locations, monkeypatch):
     constants = sources.shared_constants()  # the GPU keeps the original
     monkeypatch.setattr(projection, "TRUST_PIXELS", 1.0)
     assert _newton(harness, locations, 1, constants) < AGREE
+
+
+def _newton_at_eye(harness, locations, constants=None):
+    """projection.newton_at_eye against glsl newton_at_eye: points reflected for an eye a cell
+    away from the location the maps were traced from, solved from a start a little off."""
+    from addon.core import projection
+
+    kernel = harness.Kernel(
+        ("patch", "linear", "eye_derivative", "newton"),
+        {"point": "vec3", "start": "vec2", "location": "vec3", "eye": "vec3"},
+        {"ok": "float", "A": "vec3", "after": "float", "image": "float"}, """
+  vec3 A;
+  float after;
+  int image;
+  r.ok = newton_at_eye(0, a.point, a.start, a.location, a.eye, A, after, image) ? 1.0 : 0.0;
+  r.A = A; r.after = after; r.image = float(image);""",
+        records=_records("RAY_SEGMENT"), maps=True, constants=constants)
+    rng = np.random.default_rng(5)
+    projector = locations["sphere"]
+    table, location = projector.patches, projector.rays.eye
+    n1 = table.size - 1
+    cells = rng.choice(np.nonzero(table.valid[:n1 * n1])[0], 3000)
+    at = np.stack([cells // n1, cells % n1], 1) + rng.uniform(0.1, 0.9, (len(cells), 2))
+    eye = location + np.array([0.2, -0.25, 0.15])
+    # The point on the ray the patch reflects for the eye, at a random distance.
+    S, Su, Sv, R, Ru, Rv = projection._patch(table.hot, *projection._cell(table, 0, at[:, 0].astype(np.float32),
+                                                                          at[:, 1].astype(np.float32)))
+    R_eye = projection.seen_from(S, Su, Sv, R, Ru, Rv, location.astype(np.float32), eye.astype(np.float32))[3]
+    point = (S + rng.uniform(0.5, 4.0, len(cells)) * R_eye).T.astype(np.float64)
+    start = (at + rng.normal(size=at.shape) * 0.5).astype(np.float32)
+    got = kernel.run(_maps(table, [0]), point=point, start=start, location=np.repeat(location[None], len(at), 0),
+                     eye=np.repeat(eye[None], len(at), 0))
+    ok, A, after, image = projection.newton_at_eye(table, 0, point, start, location, eye)
+    same = (got["ok"] == 1.0) == ok
+    same[ok] &= got["image"][ok] == image[ok]
+    for values, name in ((A, "A"), (after, "after")):
+        same[ok] &= harness.close(got[name][ok], values[ok], 1.0, 1e-4)
+    return same.mean(), ok.mean()
+
+
+def test_newton_at_the_eye(harness, locations):
+    share, solved = _newton_at_eye(harness, locations)
+    assert share >= AGREE and solved > 0.8
+
+
+def test_harness_sees_a_changed_step_at_the_eye(harness, locations, monkeypatch):
+    """The eye's Newton with a trust region too small to reach the answer, in numpy only."""
+    from addon.blender.gpu import sources
+    from addon.core import projection
+
+    constants = sources.shared_constants()
+    monkeypatch.setattr(projection, "TRUST_PIXELS", 0.02)
+    assert _newton_at_eye(harness, locations, constants)[0] < AGREE
 
 
 def _eye_derivatives(harness, bounces, edit=None):

@@ -164,12 +164,13 @@ class Cache:
 
     def morph(self, points, eye, min_weight: float = morph.MIN_WEIGHT) -> list[Projection]:
         """The reflections of (moving) points seen from ``eye``: projected at the eye's cell's
-        corners (heaviest first) and blended. An eye outside the grid uses the nearest cell,
-        its corners' eye derivatives carrying the parallax on (Grid.locate)."""
+        corners (heaviest first), blended and polished at the eye (morph.py). An eye outside
+        the grid uses the nearest cell, its corners' eye derivatives carrying the parallax on
+        (Grid.locate)."""
         corners = _corners(self.locate(eye))
         per_location = self.project_at(points, [i for i, _ in corners])
-        per_corner = [(w, self.location(i).rays, p) for (i, w), p in zip(corners, per_location)]
-        return _shown(morph.combine(per_corner, eye, min_weight))
+        per_corner = [(w, self.location(i), p) for (i, w), p in zip(corners, per_location)]
+        return _shown(morph.combine(per_corner, eye, points, min_weight=min_weight))
 
     def static(self, points, owner=None) -> "StaticPoints":
         """Points that do not move; ``owner``: the reflector each lies on, -1 for none (see
@@ -248,8 +249,8 @@ class StaticPoints:
         return [(w, i, [p.dense() for p in self.at(i)]) for i, w in _corners(self.cache.locate(eye))]
 
     def morph(self, eye, min_weight: float = morph.MIN_WEIGHT) -> list[Projection]:
-        per_corner = [(w, self.cache.location(i).rays, self.at(i)) for i, w in _corners(self.cache.locate(eye))]
-        return _shown(morph.combine(per_corner, eye, min_weight))
+        per_corner = [(w, self.cache.location(i), self.at(i)) for i, w in _corners(self.cache.locate(eye))]
+        return _shown(morph.combine(per_corner, eye, self.points, self.owner, min_weight))
 
 
 def _shown(projections: list[Projection]) -> list[Projection]:

@@ -102,6 +102,21 @@ def gpu_layers(projector: LocationProjector, fine, grid: int = SEED_GRID) -> lis
     return out
 
 
+def blank_segments(w: int) -> np.ndarray:
+    """A ray map with no valid cell, as ray_segments lays it out: a corner without the layer."""
+    records = RAY_SEGMENT.pack(start=np.zeros((w * w, 3)), path_before=np.zeros(w * w),
+                               direction=np.zeros((w * w, 3)), length=flag_invalid(np.zeros(w * w), False))
+    return np.moveaxis(records.reshape(w, w, -1, 4), 2, 0)
+
+
+def corner_maps(projectors: list, layer) -> np.ndarray:
+    """A first-bounce layer's ray map at each of a cell's corners (LocationProjectors, corner
+    order), stacked as the polish reads them (map c: corner c; glsl/polish.glsl)."""
+    w = projectors[0].patches.size
+    return np.concatenate([ray_segments(q.patches, q.layers.index(layer)) if layer in q.layers else blank_segments(w)
+                           for q in projectors])
+
+
 def ray_segments(table: PatchTable, l: int) -> np.ndarray:
     """Layer ``l``'s ray map as RaySegment records, (TEXELS_PER_RAY_SEGMENT, W, W, 4)."""
     tex = np.nan_to_num(table.texels[l])

@@ -288,13 +288,19 @@ CELL = UniformStruct("CellParams", [
 
 BLEND_PARAMS = UniformStruct("BlendParams", [
     Member("cell", CELL, "the eye's cell"),
+    Member("camera", MAP_CAMERA, "corner c's ray map of the layer's reflector (the polish's)", 8),
+    Member("has_map", "vec4", "1 where corner c has this layer's ray map, at [c / 4][c % 4]", 2),
     Member("agree_angle", "float", "corners show the same image within this angle (morph.agreeing)"),
+    Member("trivial_distance", "float", "below this path after the reflector a point is its own image"),
+    Member("image", "int", "the layer's image drawn (projection.IMAGES)"),
+    Member("polish", "int", "1: a first-bounce layer, polished at the eye (morph.polish); 0: blended only"),
 ])
 
 MORPH_PARAMS = UniformStruct("MorphParams", [
     Member("cell", CELL, "the eye's cell"),
     Member("camera", MAP_CAMERA, "corner c's ray map of the layer's first reflector", 8),
-    Member("has_layer", "vec4", "1 where corner c has this layer, at [c / 4][c % 4]", 2),
+    Member("has_layer", "vec4", "1 where corner c has this layer and image, at [c / 4][c % 4]", 2),
+    Member("has_map", "vec4", "1 where corner c has this layer's ray maps (any image), at [c / 4][c % 4]", 2),
     Member("box_lo", "vec4", "xyz: the scene box (the coarse seed grid)"),
     Member("box_hi", "vec4", "xyz"),
     Member("fine_lo", "vec4", "xyz: the fine seed grid's box, around the reflectors (gpu_data.fine_box)"),

@@ -13,14 +13,21 @@ corner by exactly minus that, so the half step cancels the second-order error ev
 the cell (a 3-5x smaller error for the same grid). Where only some corners see the point
 (near a silhouette) whole steps are used: they remove the first-order bias of the lopsided
 blend.
+
+A first-bounce layer's blend is then *polished*: Newton's method solves the reflection equation
+again at the eye itself, from the blend's answer, on the heaviest corner's ray patches with
+their reflected directions turned to the eye (projection.newton_at_eye: the mirror's points and
+normals do not depend on the eye). The answer is exact up to the ray map's interpolation, and it
+decides whether the eye sees the point at all: near a fold, where a point's image exists for some
+corners only, blending alone shows images the eye has not (past the caustic) and misses ones it
+has. So the blend is polished wherever any corner sees the point. Later bounces are blended only.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from .location import LocationRays
-from .projection import Projection
+from .projection import LocationProjector, Projection, newton_at_eye, trivial_distance
 
 # A point is shown when the corners where it is valid hold at least this share of the weight.
 MIN_WEIGHT = 0.5
@@ -32,6 +39,9 @@ NEGLIGIBLE_WEIGHT = 1e-12
 # Corners show the same image of a point when their predictions for the eye lie within this
 # many rays of the map apart (seen from the eye); distinct images of a point lie further apart.
 AGREE_PIXELS = 8.0
+# A first-bounce blend is polished where corners of this share of the weight see the point: the
+# polish decides whether the eye sees it.
+POLISH_WEIGHT = 1e-3
 
 
 def agreement_angle(camera) -> float:
@@ -70,17 +80,19 @@ def remember(known: dict[tuple, np.ndarray], projections: list[Projection]):
         A[p.valid] = p.reflection_point[p.valid]
 
 
-def combine(per_corner: list[tuple[float, LocationRays, list[Projection]]], eye, min_weight: float = MIN_WEIGHT,
-            ) -> list[Projection]:
-    """Trilinear blend of corner projections ``(weight, location rays, projections)`` for
-    ``eye``, heaviest corner first."""
+def combine(per_corner: list[tuple[float, LocationProjector, list[Projection]]], eye, points, owner=None,
+            min_weight: float = MIN_WEIGHT) -> list[Projection]:
+    """Trilinear blend of corner projections ``(weight, location, projections)`` of ``points``
+    for ``eye``, heaviest corner first, polished at the eye (first-bounce layers). ``owner``
+    (N,): the reflector each point lies on (-1: none), as LocationProjector.project takes it."""
     eye = np.asarray(eye, np.float64)
+    points = np.asarray(points, np.float64)
     total = sum(w for w, _, _ in per_corner)
     keys = list(dict.fromkeys(p.key for _, _, projections in per_corner for p in projections))
-    heaviest = per_corner[0][1]
+    heaviest = per_corner[0][1].rays
     out = []
     for layer, image in keys:
-        corners = [(w, rays.eye, p.dense()) for w, rays, ps in per_corner for p in ps if p.key == (layer, image)]
+        corners = [(w, q.rays.eye, p.dense()) for w, q, ps in per_corner for p in ps if p.key == (layer, image)]
         # Values where a corner does not see the point are NaN or meaningless: masked by ``valid``.
         step = np.stack([np.zeros_like(p.reflection_point) if p.eye_jacobian is None else
                          np.einsum("nij,j->ni", p.eye_jacobian, eye - e) for _, e, p in corners])
@@ -91,7 +103,10 @@ def combine(per_corner: list[tuple[float, LocationRays, list[Projection]]], eye,
             np.array([c[0] for c in corners]), np.stack([p.valid for _, _, p in corners]),
             np.stack([p.reflection_point for _, _, p in corners]), step,
             np.stack([path_after(p, e) for _, e, p in corners]), after_step, eye, agreement_angle(cam), total,
-            min_weight)
+            POLISH_WEIGHT if len(layer) == 1 else min_weight)
+        if len(layer) == 1:
+            shown, A_eye, after = polish([q for w, q, _ in per_corner if w > NEGLIGIBLE_WEIGHT and layer in q.layers],
+                                         layer, image, points, shown, A_eye, eye, owner)
         to_A = A_eye - eye
         dist = np.linalg.norm(to_A, axis=1)
         depth = np.where(shown, dist + after, np.nan)
@@ -101,6 +116,33 @@ def combine(per_corner: list[tuple[float, LocationRays, list[Projection]]], eye,
         ci, cj, front = cam.project(np.nan_to_num(A_eye))
         pixel = np.where((shown & front)[:, None], np.stack([ci, cj], axis=1), np.nan)
         out.append(Projection(layer, shown, A_eye, depth, virtual, pixel, image=image))
+    return out
+
+
+def polish(locations: list[LocationProjector], layer, image: int, points, shown, A, eye, owner=None):
+    """The blend of a first-bounce ``layer`` made exact at the eye (the module docstring), from
+    the blended reflection points ``A`` where ``shown``, moved into a location's map: the
+    heaviest corner's, and for the points it does not solve the next corner's, and so on (near
+    a silhouette the corners see different rims). An answer counts when it converges on a valid
+    patch, to the same ``image``, and is not a point of a reflector trivially reflecting itself.
+    Returns shown, A and the path after A."""
+    n = len(shown)
+    out = np.zeros(n, bool), np.full((n, 3), np.nan), np.full(n, np.nan)
+    rows = np.nonzero(shown)[0]
+    for location in locations:
+        l = location.layers.index(layer)
+        ci, cj, front = location.rays.cameras[layer[0]].project(A[rows])
+        run, start = rows[front], np.stack([ci[front], cj[front]], axis=1)
+        valid, A_eye, after, turned = newton_at_eye(location.patches, l, points[run], start, location.rays.eye, eye)
+        valid &= turned == image
+        if owner is not None:
+            trivial = trivial_distance(location.octree.lo, location.octree.hi)
+            valid &= ~((np.asarray(owner)[run] >= 0) & (after < trivial))
+        done = run[valid]
+        out[0][done], out[1][done], out[2][done] = True, A_eye[valid], after[valid]
+        rows = rows[~out[0][rows]]
+        if len(rows) == 0:
+            break
     return out
 
 

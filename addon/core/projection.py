@@ -491,31 +491,8 @@ def newton(table: PatchTable, chain: list[int], P, start, eye) -> _Solution:
     """
     layer = chain[-1]
     P32 = np.ascontiguousarray(P.T, dtype=np.float32)
-    ci = start[:, 0].astype(np.float32)
-    cj = start[:, 1].astype(np.float32)
-    cell, fu, fv = _cell(table, layer, ci, cj)
-    S, _, _, R, _, _ = _patch(table.hot, cell, fu, fv)
-    t = _dot(P32 - S, R) / _dot(R, R)
     with np.errstate(all="ignore"):
-        # Iterate on the points still moving only: from a neighbour's answer most converge in two.
-        act = np.arange(len(t))
-        for _ in range(ITERATIONS):
-            a_ci, a_cj, a_t = ci[act], cj[act], t[act]
-            cell, fu, fv = _cell(table, layer, a_ci, a_cj)
-            S, Su, Sv, R, Ru, Rv = _patch(table.hot, cell, fu, fv)
-            F = np.take(P32, act, axis=1) - S - a_t * R  # right-hand side: J x = P - (S + t R)
-            du, dv, dt = _solve3(Su + a_t * Ru, Sv + a_t * Rv, R, F)
-            big = np.maximum(np.abs(du), np.abs(dv))
-            scale = np.minimum(1.0, TRUST_PIXELS / big)
-            # A step into data that is not there (NaN), or off a singular patch (inf), leaves the
-            # point where it was.
-            ok = np.isfinite(du) & np.isfinite(dv) & np.isfinite(dt)
-            ci[act] = np.where(ok, a_ci + du * scale, a_ci)
-            cj[act] = np.where(ok, a_cj + dv * scale, a_cj)
-            t[act] = np.where(ok, a_t + dt * scale, a_t)
-            act = act[ok & (big > CONVERGED_PIXELS)]
-            if len(act) == 0:
-                break
+        ci, cj, t = _iterate(lambda u, v: _patch(table.hot, *_cell(table, layer, u, v)), P32, start)
         pt = patch_point(table, layer, ci, cj)
         F = P32 - pt.S - t * pt.R
         Ju, Jv = pt.Su + t * pt.Ru, pt.Sv + t * pt.Rv
@@ -534,6 +511,87 @@ def newton(table: PatchTable, chain: list[int], P, start, eye) -> _Solution:
                      depth.astype(np.float64), np.nan_to_num(jac.transpose(2, 0, 1)).astype(np.float64),
                      np.nan_to_num(grad.T).astype(np.float64), footprint.astype(np.float64), along.astype(np.float64),
                      image)
+
+
+def _iterate(field, P32, start):
+    """Newton's iteration on X(ci, cj, t) = S + t R = P from ``start`` (n, 2); ``field(ci, cj)``
+    gives S, dS/dci, dS/dcj, R, dR/dci, dR/dcj (each (3, n)). Returns ci, cj, t (float32)."""
+    ci = start[:, 0].astype(np.float32)
+    cj = start[:, 1].astype(np.float32)
+    S, _, _, R, _, _ = field(ci, cj)
+    t = _dot(P32 - S, R) / _dot(R, R)
+    # Iterate on the points still moving only: from a neighbour's answer most converge in two.
+    act = np.arange(len(t))
+    for _ in range(ITERATIONS):
+        a_ci, a_cj, a_t = ci[act], cj[act], t[act]
+        S, Su, Sv, R, Ru, Rv = field(a_ci, a_cj)
+        F = np.take(P32, act, axis=1) - S - a_t * R  # right-hand side: J x = P - (S + t R)
+        du, dv, dt = _solve3(Su + a_t * Ru, Sv + a_t * Rv, R, F)
+        big = np.maximum(np.abs(du), np.abs(dv))
+        scale = np.minimum(1.0, TRUST_PIXELS / big)
+        # A step into data that is not there (NaN), or off a singular patch (inf), leaves the
+        # point where it was.
+        ok = np.isfinite(du) & np.isfinite(dv) & np.isfinite(dt)
+        ci[act] = np.where(ok, a_ci + du * scale, a_ci)
+        cj[act] = np.where(ok, a_cj + dv * scale, a_cj)
+        t[act] = np.where(ok, a_t + dt * scale, a_t)
+        act = act[ok & (big > CONVERGED_PIXELS)]
+        if len(act) == 0:
+            break
+    return ci, cj, t
+
+
+def seen_from(S, Su, Sv, R, Ru, Rv, location, eye):
+    """A first-bounce patch as the mirror reflects it for ``eye`` instead of the location it was
+    traced from: S and its derivatives as they are (the mirror's points), and the reflected
+    direction R_E = d - 2 N (N . d) with its derivatives, d the unit direction from ``eye`` to S,
+    N the mirror's normal recovered from the stored ray (the bisector of R and the direction
+    from ``location``). Vectors (3, n); R_E is a unit vector, so t is the distance after S."""
+    Rlen = np.sqrt(_dot(R, R))
+    r = R / Rlen
+    to_location = S - location[:, None]
+    dl = np.sqrt(_dot(to_location, to_location))
+    d_location = to_location / dl
+    m = r - d_location
+    mlen = np.sqrt(_dot(m, m))
+    N = m / mlen
+    to_eye = S - eye[:, None]
+    de = np.sqrt(_dot(to_eye, to_eye))
+    d = to_eye / de
+    Nd = _dot(N, d)
+    RE = d - 2 * N * Nd
+    turned = []
+    for Sx, Rx in ((Su, Ru), (Sv, Rv)):
+        dm = (Rx - r * _dot(r, Rx)) / Rlen - (Sx - d_location * _dot(d_location, Sx)) / dl
+        dN = (dm - N * _dot(N, dm)) / mlen
+        dd = (Sx - d * _dot(d, Sx)) / de
+        turned.append(dd - 2 * (dN * Nd + N * (_dot(dN, d) + _dot(N, dd))))
+    return S, Su, Sv, RE, turned[0], turned[1]
+
+
+def newton_at_eye(table: PatchTable, layer: int, P, start, location, eye):
+    """Solve S(ci, cj) + t R_E(ci, cj) = P on a first-bounce layer's patches, R_E the patch's
+    reflected directions for ``eye`` (seen_from), from ``start`` (n, 2): the morph's answer
+    made exact at the eye (morph.polish). Returns valid (n,), the reflection point (n, 3), the
+    distance after it (n,) and the image (n,) int8, checked as newton() checks its answers."""
+    P32 = np.ascontiguousarray(np.asarray(P).T, dtype=np.float32)
+    location = np.asarray(location, np.float32)
+    eye = np.asarray(eye, np.float32)
+
+    def field(ci, cj):
+        return seen_from(*_patch(table.hot, *_cell(table, layer, ci, cj)), location, eye)
+
+    with np.errstate(all="ignore"):
+        ci, cj, t = _iterate(field, P32, start)
+        pt = patch_point(table, layer, ci, cj)
+        S, Su, Sv, R, Ru, Rv = field(ci, cj)
+        F = P32 - S - t * R
+        Ju, Jv = Su + t * Ru, Sv + t * Rv
+        footprint = np.sqrt(np.minimum(_dot(Ju, Ju), _dot(Jv, Jv)))
+        image = (_dot(Ju, _cross(Jv, R)) > 0).astype(np.int8)
+        valid = (pt.ok & (np.sqrt(_dot(F, F)) <= RESIDUAL_PIXELS * footprint)
+                 & (t >= -footprint) & (t <= pt.length + footprint) & np.isfinite(S).all(axis=0))
+    return valid, S.T.astype(np.float64), t.astype(np.float64), image
 
 
 def pixel_gradient(table: PatchTable, layer: int, P, pixel) -> np.ndarray:

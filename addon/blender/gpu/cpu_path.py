@@ -21,26 +21,30 @@ import gpu
 import numpy as np
 from gpu_extras.batch import batch_for_shader
 
-from ...core.gpu_data import agree_angle, cell_values, corner_projections
+from ...core import projection
+from ...core.gpu_data import (agree_angle, blank_segments, camera_values, cell_values, corner_maps,
+                              corner_projections)
 from ...core.gpu_layout import BLEND_PARAMS
 from ...core.subdivision import straddling
 from . import shaders
 from .draw_items import DrawItem, Geometry
-from .textures import row_texture
+from .textures import array_texture, row_texture
 
 _PLANS_KEPT = 4  # cells per part planned (or being planned) and kept: the eyes' and those ahead
 _UPLOADS_KEPT = 2  # cells per part kept on the GPU: those viewports draw
 
 
-def _bind_blend(corners, params, sh):
+def _bind_blend(corners, maps, params, sh):
     sh.uniform_sampler("corners", corners)
+    sh.uniform_sampler("maps", maps)
     sh.uniform_block("blend", params)
 
 
 @dataclass
 class CpuCell:
     """One cell's static draw data on the GPU: per part and (layer, image) the corner
-    projections and the kept triangles' batches, and one blend uniform buffer per key."""
+    projections and the kept triangles' batches; per key one blend uniform buffer, what it
+    holds for the whole cell, and the corners' ray maps of the layer (the polish's)."""
 
     key: tuple
     generation: int  # of the scene's parts it was made from
@@ -48,14 +52,16 @@ class CpuCell:
     parts: frozenset  # the keys of the parts it draws
     complete: bool  # every part of the scene is in it
     params: dict = field(default_factory=dict)  # (layer, image) -> uniform buffer
+    fixed: dict = field(default_factory=dict)  # (layer, image) -> BLEND_PARAMS values of the cell
+    maps: dict = field(default_factory=dict)  # layer -> array texture of its corners' ray maps
 
     def items(self, cache, cell, eye) -> list[DrawItem]:
         values = cell_values(cache.grid.locations()[cell.corners], cell.weights, eye)
-        for (layer, _), params in self.params.items():
-            params.update(gpu.types.Buffer("FLOAT", BLEND_PARAMS.floats,
-                                           BLEND_PARAMS.pack(cell=values, agree_angle=agree_angle(cache, cell, layer))))
+        for key, params in self.params.items():
+            params.update(gpu.types.Buffer("FLOAT", BLEND_PARAMS.floats, BLEND_PARAMS.pack(
+                cell=values, agree_angle=agree_angle(cache, cell, key[0]), **self.fixed[key])))
         sh = shaders.reflected_blend()
-        return [DrawItem(batch, key[0], surface, sh, partial(_bind_blend, corners, self.params[key]))
+        return [DrawItem(batch, key[0], surface, sh, partial(_bind_blend, corners, self.maps[key[0]], self.params[key]))
                 for key, corners, batches in self.pieces for batch, surface in batches]
 
 
@@ -107,8 +113,9 @@ class CpuPart:
     def _upload(self, key, texels, keep, used):
         m = self.geometry.mesh
         vbo = gpu.types.GPUVertBuf(self._format, len(used))  # row k of the corners texture is vertex used[k]
-        for name, values in (("pos", m.positions), ("nor", m.attributes["normal"]), ("uv", m.attributes["uv"])):
-            vbo.attr_fill(name, np.asarray(values[used], np.float32))
+        for name, values in (("pos", m.positions), ("nor", m.attributes["normal"]), ("uv", m.attributes["uv"]),
+                             ("owner", self.geometry.vertex_owner())):
+            vbo.attr_fill(name, np.asarray(values[used], np.float32).reshape(len(used), -1))
         remap = np.full(len(m.positions), -1, np.int64)
         remap[used] = np.arange(len(used))
         batches = []
@@ -161,7 +168,7 @@ class CpuScene:
         self.cache = cache
         self.moving = dict(moving)
         self._format = gpu.types.GPUVertFormat()
-        for name, width in (("pos", 3), ("nor", 3), ("uv", 2)):
+        for name, width in (("pos", 3), ("nor", 3), ("uv", 2), ("owner", 1)):
             self._format.attr_add(id=name, comp_type="F32", len=width, fetch_mode="FLOAT")
         self.parts: dict = {}
         self.generation = 0  # changes whenever a part is added or removed
@@ -202,13 +209,24 @@ class CpuScene:
         for part in (part for key, part in self.parts.items() if key in parts):  # in the scene's order
             uploaded |= cell.cell not in part.uploads
             pieces += part.upload(cell.cell, part.plans[cell.cell].result())
-        params = {}
+        params, fixed, maps = {}, {}, {}
+        projectors = [self.cache.location(i) for i in self.cache.grid.corners(cell.cell).tolist()]
+        box = self.cache.box
         for key, _, _ in pieces:
-            if key not in params:
-                params[key] = gpu.types.GPUUniformBuf(gpu.types.Buffer("FLOAT", BLEND_PARAMS.floats,
-                                                                         np.zeros(BLEND_PARAMS.floats, np.float32)))
+            if key in params:
+                continue
+            layer, image = key
+            params[key] = gpu.types.GPUUniformBuf(gpu.types.Buffer("FLOAT", BLEND_PARAMS.floats,
+                                                                     np.zeros(BLEND_PARAMS.floats, np.float32)))
+            fixed[key] = dict(camera=camera_values([q.rays.cameras[layer[0]] for q in projectors]),
+                              has_map=np.array([float(layer in q.layers) for q in projectors]),
+                              trivial_distance=projection.trivial_distance(*box), image=image, polish=int(len(layer) == 1))
+            if layer not in maps:
+                # Later bounces are not polished: a blank map stands in for the sampler.
+                maps[layer] = array_texture(corner_maps(projectors, layer) if len(layer) == 1 else
+                                            blank_segments(self.cache.sizes["W"]))
         self.cells_prepared += uploaded
-        return CpuCell(cell.cell, self.generation, pieces, parts, len(parts) == len(self.parts), params)
+        return CpuCell(cell.cell, self.generation, pieces, parts, len(parts) == len(self.parts), params, fixed, maps)
 
     def plan_ahead(self, key):
         """Plan the cell ``key`` (the one an eye heads into) in the background: its corners

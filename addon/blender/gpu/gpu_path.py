@@ -20,8 +20,8 @@ import numpy as np
 from gpu_extras.batch import batch_for_shader
 
 from ...core import projection
-from ...core.gpu_data import SEED_GRID, GpuLocations, agree_angle, camera_values, cell_values, flag_invalid
-from ...core.gpu_layout import MESH_TRIANGLE, MESH_VERTEX, MORPH_PARAMS, MORPHED_VERTEX, RAY_SEGMENT, SEED_CELL
+from ...core.gpu_data import SEED_GRID, GpuLocations, agree_angle, blank_segments, camera_values, cell_values
+from ...core.gpu_layout import MESH_TRIANGLE, MESH_VERTEX, MORPH_PARAMS, MORPHED_VERTEX, SEED_CELL
 from ...core.grid import CELL_CORNERS
 from . import shaders
 from .draw_items import DrawItem, Geometry, as_matrix
@@ -50,11 +50,7 @@ class GpuCell:
         corners = cell.corners.tolist()
         per_location = {i: locations.at(i) for i in dict.fromkeys(corners)}
         self.keys = sorted({k for d in per_location.values() for k in d}, key=lambda k: (len(k[0]), k))
-        w = cache.sizes["W"]  # a chart-cut mirror's maps are smaller than the setting
-        # A corner without the layer: no valid cell.
-        empty_maps = RAY_SEGMENT.pack(start=np.zeros((w * w, 3)), path_before=np.zeros(w * w),
-                                      direction=np.zeros((w * w, 3)), length=flag_invalid(np.zeros(w * w), False))
-        empty_maps = np.moveaxis(empty_maps.reshape(w, w, -1, 4), 2, 0)
+        empty_maps = blank_segments(cache.sizes["W"])  # a chart-cut mirror's maps are smaller than the setting
         empty_seeds = np.zeros((2,) + (SEED_GRID,) * 3 + (SEED_CELL.texels, 4), np.float32)
         self.data: dict[tuple, GpuLayerData] = {}
         for key in self.keys:
@@ -69,7 +65,8 @@ class GpuCell:
             params = MORPH_PARAMS.pack(
                 cell=cell_values(np.zeros((CELL_CORNERS, 3)), cell.weights, np.zeros(3)),
                 camera=camera_values([cache.location(i).rays.cameras[layer[0]] for i in corners]),
-                has_layer=np.array([float(key in per_location[i]) for i in corners]), box_lo=box_lo, box_hi=box_hi,
+                has_layer=np.array([float(key in per_location[i]) for i in corners]),
+                has_map=np.array([float(path[-1] in per_location[i]) for i in corners]), box_lo=box_lo, box_hi=box_hi,
                 fine_lo=fine_lo, fine_hi=fine_hi, vertex_count=0, bounces=len(layer),
                 trivial_distance=projection.trivial_distance(box_lo, box_hi), agree_angle=0.0, image=image)
             self.data[key] = GpuLayerData(array_texture(np.concatenate(maps)), volume_texture(s), params)

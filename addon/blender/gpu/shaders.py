@@ -68,7 +68,8 @@ def _interface(name, extra=()):
 
 def _inputs(info, *names):
     """Vertex inputs by name, in this order: exactly what the vertex stage reads."""
-    kinds = {"pos": "VEC3", "nor": "VEC3", "uv": "VEC2", "world": "VEC3", "drop": "FLOAT", "corner": "FLOAT"}
+    kinds = {"pos": "VEC3", "nor": "VEC3", "uv": "VEC2", "owner": "FLOAT", "world": "VEC3", "drop": "FLOAT",
+             "corner": "FLOAT"}
     for slot, name in enumerate(names):
         info.vertex_in(slot, kinds[name], name)
 
@@ -134,20 +135,23 @@ def reflected_virtual() -> gpu.types.GPUShader:
 @lru_cache(maxsize=None)
 def reflected_blend() -> gpu.types.GPUShader:
     """Static reflected triangles (CPU path): blended in the vertex shader from ``corners``
-    (gpu_data.corner_projections) with the frame's BlendParams."""
-    info = reflected_info("blend", "pos", "nor", "uv")
+    (gpu_data.corner_projections) with the frame's BlendParams, and polished at the eye on the
+    corners' ray ``maps`` (gpu_data.corner_maps); ``owner``: the reflector a vertex lies on."""
+    info = reflected_info("blend", "pos", "nor", "uv", "owner")
     info.sampler(FIRST_EXTRA_SAMPLER, "FLOAT_2D", "corners")
+    info.sampler(FIRST_EXTRA_SAMPLER + 1, "FLOAT_2D_ARRAY", "maps")
     info.typedef_source(BLEND_PARAMS.glsl())
     info.uniform_buf(0, BLEND_PARAMS.name, "blend")  # a uniform buffer: push constants stay under 128 bytes
-    info.vertex_source(sources.compose("rows", "corner_blend", "reflected_vertex", "blend_vertex",
-                                       records=(CORNER_PROJECTION,)))
+    info.vertex_source(sources.compose("rows", "ray_map", "patch", "linear", "eye_derivative", "newton",
+                                       "corner_blend", "polish", "reflected_vertex", "blend_vertex",
+                                       records=(CORNER_PROJECTION, RAY_SEGMENT)))
     return gpu.shader.create_from_info(info)
 
 
 def morph_source() -> str:
     """The compute morph's GLSL (the parity tests compile its functions too)."""
-    return sources.compose("rows", "ray_map", "patch", "linear", "eye_derivative", "newton", "corner_blend", "seeds",
-                           "morph_compute", records=(RAY_SEGMENT, SEED_CELL, MESH_VERTEX, MORPHED_VERTEX))
+    return sources.compose("rows", "ray_map", "patch", "linear", "eye_derivative", "newton", "corner_blend", "polish",
+                           "seeds", "morph_compute", records=(RAY_SEGMENT, SEED_CELL, MESH_VERTEX, MORPHED_VERTEX))
 
 
 def morph_info(source: str, constants: dict | None = None):

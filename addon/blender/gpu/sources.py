@@ -15,7 +15,7 @@ from ...core import gpu_data, grid, morph, projection, raymap, subdivision
 SHARED = (
     (projection, "ITERATIONS"), (projection, "TRUST_PIXELS"), (projection, "CONVERGED_PIXELS"),
     (projection, "RESIDUAL_PIXELS"), (projection, "EDGE_TOLERANCE"), (raymap, "IN_FRONT"),
-    (morph, "MIN_WEIGHT"), (morph, "FULL_WEIGHT"), (morph, "NEGLIGIBLE_WEIGHT"),
+    (morph, "MIN_WEIGHT"), (morph, "POLISH_WEIGHT"), (morph, "FULL_WEIGHT"), (morph, "NEGLIGIBLE_WEIGHT"),
     (subdivision, "STRADDLE_PIXELS"), (gpu_data, "SEED_GRID"), (gpu_data, "SEED_STEP_PIXELS"),
     (gpu_data, "SEED_SOLVED"), (gpu_data, "SEED_NONE"), (gpu_data, "UNSEEN"), (grid, "CELL_CORNERS"),
 )

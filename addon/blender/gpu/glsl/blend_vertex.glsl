@@ -1,6 +1,6 @@
 /* Static reflected triangles (the CPU path): ``pos`` is the world position; the virtual point
-   is blended from the cell's 8 corner projections (gpu_data.corner_projections) exactly as
-   morph.combine does on the CPU. */
+   is blended from the cell's 8 corner projections (gpu_data.corner_projections) and polished
+   at the eye on the corners' ray maps, exactly as morph.combine does on the CPU. */
 #define CORNER_FETCH(k) texelFetch(corners, row_texel(k), 0)
 
 void main()
@@ -28,7 +28,12 @@ void main()
   }
   vec3 A;
   float after;
-  if (!blended(first, second, total, MIN_WEIGHT, A, after)) {
+  bool shown = blended(first, second, total, blend.polish == 1 ? POLISH_WEIGHT : MIN_WEIGHT, A, after);
+  if (shown && blend.polish == 1) {
+    shown = polished(blend.cell, blend.camera, blend.has_map, pos, blend.image, int(round(owner)),
+                     blend.trivial_distance, A, after);
+  }
+  if (!shown) {
     drop_vertex();
     return;
   }

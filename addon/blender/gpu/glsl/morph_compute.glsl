@@ -1,5 +1,5 @@
 /* The GPU morph: every vertex of a mesh projected at the eye's cell corners (projection.py) and
-   blended (morph.py), as LocationProjector.project then morph.combine do it in numpy; written
+   blended and polished (morph.py), as LocationProjector.project then morph.combine do it in numpy; written
    as a MorphedVertex per vertex. ``maps`` holds, per corner c, the ray maps of the layer's
    path, first bounce first: map c * bounces + level. */
 #define VERTEX_FETCH(k) texelFetch(vertices, row_texel(k), 0)
@@ -79,7 +79,11 @@ void main()
   m.mapped = 0.0;
   vec3 A;
   float after;
-  if (blended(first, second, total, MIN_WEIGHT, A, after)) {
+  bool shown = blended(first, second, total, P.bounces == 1 ? POLISH_WEIGHT : MIN_WEIGHT, A, after);
+  if (shown && P.bounces == 1) {
+    shown = polished(P.cell, P.camera, P.has_map, x, P.image, owner, P.trivial_distance, A, after);
+  }
+  if (shown) {
     bool front;
     m.virtual_point = virtual_point(eye, A, after);
     m.seen = 1.0;

@@ -20,16 +20,49 @@ bool finite(vec3 x)
   return !any(isnan(x)) && !any(isinf(x));
 }
 
-/* projection.newton: S(ci, cj) + t R(ci, cj) = x on map ``first + bounces - 1`` from ``uv``;
-   maps first .. first + bounces - 1 are the layer's path, first bounce first, seen from ``eye``. */
-Corner newton(int first, int bounces, vec3 x, vec2 uv, vec3 eye)
+/* projection.seen_from: a first-bounce patch's reflected directions for ``eye`` instead of
+   ``location``, the mirror's normal recovered from the stored ray. */
+Patch seen_from(Patch pt, vec3 location, vec3 eye)
 {
-  int map = first + bounces - 1;
-  Corner k;
+  float Rlen = length(pt.R);
+  vec3 r = pt.R / Rlen;
+  vec3 to_location = pt.S - location;
+  float dl = length(to_location);
+  vec3 d_location = to_location / dl;
+  vec3 m = r - d_location;
+  float mlen = length(m);
+  vec3 N = m / mlen;
+  vec3 to_eye = pt.S - eye;
+  float de = length(to_eye);
+  vec3 d = to_eye / de;
+  float Nd = dot(N, d);
+  vec3 dS[2] = vec3[2](pt.Su, pt.Sv), dR[2] = vec3[2](pt.Ru, pt.Rv), turned[2];
+  for (int k = 0; k < 2; k++) {
+    vec3 dm = (dR[k] - r * dot(r, dR[k])) / Rlen - (dS[k] - d_location * dot(d_location, dS[k])) / dl;
+    vec3 dN = (dm - N * dot(N, dm)) / mlen;
+    vec3 dd = (dS[k] - d * dot(d, dS[k])) / de;
+    turned[k] = dd - 2.0 * (dN * Nd + N * (dot(dN, d) + dot(N, dd)));
+  }
+  pt.R = d - 2.0 * N * Nd;
+  pt.Ru = turned[0];
+  pt.Rv = turned[1];
+  return pt;
+}
+
+/* The patch Newton iterates on: map ``map``'s own, or (at_eye) seen from ``eye`` (seen_from). */
+Patch field_at(int map, vec2 uv, bool at_eye, vec3 location, vec3 eye)
+{
   Patch pt = patch_at(map, uv);
+  return at_eye ? seen_from(pt, location, eye) : pt;
+}
+
+/* projection._iterate: Newton on S + t R = x from ``uv``; returns (ci, cj, t). */
+vec3 iterate(int map, vec3 x, vec2 uv, bool at_eye, vec3 location, vec3 eye)
+{
+  Patch pt = field_at(map, uv, at_eye, location, eye);
   float t = dot(x - pt.S, pt.R) / dot(pt.R, pt.R);
   for (int it = 0; it < ITERATIONS; it++) {
-    pt = patch_at(map, uv);
+    pt = field_at(map, uv, at_eye, location, eye);
     vec3 d = solve3(pt.Su + t * pt.Ru, pt.Sv + t * pt.Rv, pt.R, x - pt.S - t * pt.R);
     if (any(isnan(d)) || any(isinf(d))) {
       break;  /* a step into data that is not there, or off a singular patch, leaves the point where it was */
@@ -42,7 +75,19 @@ Corner newton(int first, int bounces, vec3 x, vec2 uv, vec3 eye)
       break;
     }
   }
-  pt = patch_at(map, uv);
+  return vec3(uv, t);
+}
+
+/* projection.newton: S(ci, cj) + t R(ci, cj) = x on map ``first + bounces - 1`` from ``uv``;
+   maps first .. first + bounces - 1 are the layer's path, first bounce first, seen from ``eye``. */
+Corner newton(int first, int bounces, vec3 x, vec2 uv, vec3 eye)
+{
+  int map = first + bounces - 1;
+  Corner k;
+  vec3 solved = iterate(map, x, uv, false, eye, eye);
+  uv = solved.xy;
+  float t = solved.z;
+  Patch pt = patch_at(map, uv);
   vec3 F = x - pt.S - t * pt.R;
   vec3 Ju = pt.Su + t * pt.Ru, Jv = pt.Sv + t * pt.Rv;
   float footprint = sqrt(min(dot(Ju, Ju), dot(Jv, Jv)));
@@ -63,4 +108,22 @@ Corner newton(int first, int bounces, vec3 x, vec2 uv, vec3 eye)
   k.after = depth - length(k.A - eye);
   k.ok = finite(depth) && finite(k.A) && finite(k.J[0]) && finite(k.J[1]) && finite(k.J[2]);
   return k;
+}
+
+/* projection.newton_at_eye: S + t R_E = x on first-bounce map ``map`` traced from ``location``,
+   its directions seen from ``eye``, from ``uv``; checked as newton() checks its answers. */
+bool newton_at_eye(int map, vec3 x, vec2 uv, vec3 location, vec3 eye, out vec3 A, out float after, out int image)
+{
+  vec3 solved = iterate(map, x, uv, true, location, eye);
+  float t = solved.z;
+  Patch raw = patch_at(map, solved.xy);
+  Patch pt = seen_from(raw, location, eye);
+  vec3 F = x - pt.S - t * pt.R;
+  vec3 Ju = pt.Su + t * pt.Ru, Jv = pt.Sv + t * pt.Rv;
+  float footprint = sqrt(min(dot(Ju, Ju), dot(Jv, Jv)));
+  A = pt.S;
+  after = t;
+  image = dot(Ju, cross(Jv, pt.R)) > 0.0 ? 1 : 0;
+  return raw.ok && length(F) <= RESIDUAL_PIXELS * footprint && t >= -footprint && t <= raw.len + footprint
+         && finite(pt.S);
 }
