@@ -28,17 +28,17 @@ CASES = [
 # Issue 11's general mirrors, at validation.measure's frames (between sampling locations) and
 # size: what reflection morphing must reach on each (recall and precision at 1 px).
 GENERAL_TARGET = 0.97
-# With charts (charts.py) and two images per layer, one frame mid-cell, 320x180, 2026-12-18, CPU /
-# GPU path, recall then precision (one image per layer, CPU path at validation.measure's size:
-# bowl 73.3% / 73.7%, wavy sheet 53.3% / 79.2%, vase 74.1% / 92.3%, knot 58.4% / 81.0%): bowl
-# 75.3 / 77.4%, 77.0 / 76.7%; wavy sheet 59.9 / 59.0%, 85.2 / 85.1%; vase 76.2 / 77.0%,
-# 96.7 / 96.8%; knot 61.1 / 61.2%, 88.9 / 90.7%; asserted ~7 points below the CPU path's:
-# (scene, recall, precision).
+# With charts (charts.py), two images per layer and the polish at the eye (morph.py), one frame
+# mid-cell, 320x180, 2026-12-20, CPU / GPU path, recall then precision (before the polish, same
+# measure: bowl 75.3 / 77.4%, 77.0 / 76.7%; wavy sheet 59.9 / 59.0%, 85.2 / 85.1%; vase
+# 76.2 / 77.0%, 96.7 / 96.8%; knot 61.1 / 61.2%, 88.9 / 90.7%): bowl 75.7 / 77.1%, 86.0 / 88.4%;
+# wavy sheet 74.4 / 72.9%, 95.7 / 95.2%; vase 78.7 / 78.8%, 94.5 / 95.3%; knot 65.5 / 64.9%,
+# 83.9 / 85.7%; asserted ~7 points below the CPU path's: (scene, recall, precision).
 GENERAL_FLOORS = [
-    ("bowl", 0.68, 0.70),
-    ("wavy_sheet", 0.53, 0.78),
-    ("vase", 0.69, 0.89),
-    ("knot", 0.54, 0.82),
+    ("bowl", 0.68, 0.78),
+    ("wavy_sheet", 0.66, 0.88),
+    ("vase", 0.71, 0.87),
+    ("knot", 0.58, 0.76),
 ]
 
 

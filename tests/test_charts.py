@@ -128,3 +128,34 @@ def test_both_images_of_a_fold_in_one_chart(tmp_path):
     assert total > 100 and pairs >= 10, (total, pairs)
     assert found >= 0.95 * total, (found, total)
     assert both >= 0.9 * pairs, (both, pairs)
+
+
+def test_mid_cell_morph_shows_the_images_the_eye_sees(tmp_path):
+    """Between sampling locations, near the bowl's caustic a point's image exists for some of
+    the cell's corners only: blending them alone would show images past the caustic and lose
+    some before it. Polished at the eye, the morph shows the images a location placed at the eye
+    itself projects, at their place (1080p pixels, 40 degrees): 98.2% of those, and 95.3% of
+    what the morph shows is among them, when written (the projection at the eye misses some
+    images itself: seeds do not reach every point)."""
+    from validation.exact import PixelCamera
+
+    bowl = _hemisphere_inside()
+    box = (np.array([-4.0, -4.0, -2.0]), np.array([4.0, 4.0, 6.0]))
+    settings = BuildSettings(ray_map=128, bounces=1)
+    cache = build_cache([bowl], [], Grid([0.0, 0.0, 3.6], [0.4, 0.4, 4.0], (2, 2, 2)), settings,
+                        tmp_path / "bowl.reflmorph", box=box)
+    eye = np.array([0.2, 0.2, 3.8])  # the cell's centre: every corner weighs 1/8
+    at_eye = build_cache([bowl], [], Grid(eye, eye, (1, 1, 1)), settings, tmp_path / "eye.reflmorph", box=box)
+    P = np.random.default_rng(11).uniform([-1.2, -1.2, -1.2], [1.2, 1.2, 0.6], (4_000, 3))
+    exact = {p.key: p for p in at_eye.project(P, 0)}
+    camera = PixelCamera(eye, np.zeros(3))
+    shown = seen = agree = 0
+    for p in cache.morph(P, eye):
+        e = exact.get(p.key)
+        truth = e.valid if e is not None else np.zeros(len(P), bool)
+        both = p.valid & truth
+        err = camera.error(p.reflection_point[both], e.reflection_point[both]) if both.any() else np.zeros(0)
+        shown, seen, agree = shown + p.valid.sum(), seen + truth.sum(), agree + (err <= 0.1).sum()
+    assert seen > 2_000
+    assert agree >= 0.97 * seen, (agree, seen)  # recall, at a tenth of a pixel
+    assert agree >= 0.93 * shown, (agree, shown)  # precision

@@ -20,7 +20,7 @@ from .cacheschema import Int
 from .derived import Derived, key_of
 from .projection import IMAGES, image_keys
 from .reach import RESOLUTION, Reach
-from .subdivision import MAX_SLOTS, ReflectedMesh, chunked, map_views, subdivide
+from .subdivision import BOUNDARY_PIXELS, EDGE_PIXELS, MAX_SLOTS, ReflectedMesh, chunked, map_views, subdivide
 
 # Refinement stops at this share of the scene box diagonal: footprints vanish at caustics.
 MIN_EDGE_SHARE = 5e-4
@@ -31,7 +31,7 @@ MAX_EDGE_SHARE = 1 / 48
 # not the middle and all eight.
 MANY_LAYERS = 8
 # What an item's key covers besides its inputs: change it when refinement changes its answer.
-_RECIPE = ("refined", 1, MIN_EDGE_SHARE, MAX_EDGE_SHARE, MANY_LAYERS, MAX_SLOTS, IMAGES)
+_RECIPE = ("refined", 1, MIN_EDGE_SHARE, MAX_EDGE_SHARE, MANY_LAYERS, MAX_SLOTS, IMAGES, EDGE_PIXELS, BOUNDARY_PIXELS)
 _META = {"triangles": Int(), "culled": Int()}
 
 
