@@ -72,7 +72,8 @@ class CpuPart:
     def __init__(self, cache, geometry: Geometry, vertex_format):
         self.cache = cache
         self.geometry = geometry
-        self.points = cache.static(geometry.mesh.positions, geometry.vertex_owner())
+        self.owner = geometry.vertex_owner()  # per vertex: projected with it, and drawn with it (the polish)
+        self.points = cache.static(geometry.mesh.positions, self.owner)
         self._format = vertex_format
         self.plans: OrderedDict[tuple, Future] = OrderedDict()
         self.uploads: OrderedDict[tuple, list] = OrderedDict()
@@ -114,7 +115,7 @@ class CpuPart:
         m = self.geometry.mesh
         vbo = gpu.types.GPUVertBuf(self._format, len(used))  # row k of the corners texture is vertex used[k]
         for name, values in (("pos", m.positions), ("nor", m.attributes["normal"]), ("uv", m.attributes["uv"]),
-                             ("owner", self.geometry.vertex_owner())):
+                             ("owner", self.owner)):
             vbo.attr_fill(name, np.asarray(values[used], np.float32).reshape(len(used), -1))
         remap = np.full(len(m.positions), -1, np.int64)
         remap[used] = np.arange(len(used))
