@@ -81,6 +81,27 @@ def test_refinement_kept_and_reused(small_mirror_cache):
     assert not Refinements(cache).get(moved, 1).reused  # keyed by the geometry
 
 
+def test_a_kept_refinement_is_found_by_its_source_without_making_the_triangles(small_mirror_cache):
+    """Keyed by a digest of what the triangles are made from (a warm start of a big scene reads
+    the mesh and loads its refinement, nothing else): the function making them runs only when
+    nothing is kept, and the answer is the one refining them gives."""
+    cache = small_mirror_cache
+    lo, hi = cache.box
+    floor = _triangles(lo, hi, 400, 0.08, seed=5)
+    made = []
+
+    def make():
+        made.append(1)
+        return floor
+
+    first = Refinements(cache).get(make, 1, source="floor, as read")
+    again = Refinements(cache).get(make, 1, source="floor, as read")
+    assert made == [1] and not first.reused and again.reused
+    assert np.array_equal(first.mesh.positions, again.mesh.positions)
+    assert np.array_equal(first.mesh.triangles, Refinements(cache).get(floor, 1).mesh.triangles)
+    assert not Refinements(cache).get(make, 1, source="floor, moved").reused and made == [1, 1]
+
+
 def test_refine_of_the_kept_triangles_is_the_same_as_refining_all(sphere_cache):
     """Culling drops only triangles no view shows: refining after it gives what refining
     everything gives, less the culled triangles' own."""

@@ -10,6 +10,7 @@ import bpy
 import numpy as np
 
 from ..core import BuildSettings, Grid, InputError, Mesh, ReflMorphError, StaleCacheError, load_cache, scene_box
+from ..core.derived import key_of
 from ..core.mesh import with_area
 from ..core.subdivision import ReflectedMesh
 
@@ -55,14 +56,49 @@ class MeshData:
     material: np.ndarray  # (T,) material slot
 
 
-def mesh_data(ob, depsgraph, world: bool = True) -> MeshData:
+@dataclass
+class RawMesh:
+    """An evaluated object's mesh as Blender hands it over (float32, normals and UVs per loop,
+    object space), before any processing: reading it is the only part that needs bpy, and its
+    fingerprint names a kept refinement without the processing (refinement.Refinements.get)."""
+
+    positions: np.ndarray  # (V, 3) float32
+    triangles: np.ndarray  # (T, 3) int32 vertex indices
+    corners: np.ndarray  # (T, 3) int32 loop indices
+    loop_normals: np.ndarray  # (L, 3) float32
+    loop_uvs: np.ndarray | None  # (L, 2) float32, or None
+    material: np.ndarray  # (T,) int32 material slot
+    matrix: np.ndarray  # (4, 4) the object's matrix_world
+
+    def fingerprint(self) -> str:
+        """A digest of everything the object's MeshData and diffuse mesh are made from (its
+        label names their processing: change it when data() or diffuse_mesh() changes its answer)."""
+        uv = np.zeros(0, np.float32) if self.loop_uvs is None else self.loop_uvs
+        return key_of("raw mesh", self.positions, self.triangles, self.corners, self.loop_normals, uv,
+                      self.material, np.asarray(self.matrix, np.float64))
+
+    def data(self, world: bool = True) -> MeshData:
+        """The triangles with per-corner normals and UVs, in world space (``world``) or the object's."""
+        p = self.positions.astype(np.float64)
+        n = self.loop_normals[self.corners].astype(np.float64)
+        uvs = None if self.loop_uvs is None else self.loop_uvs[self.corners]
+        if world:
+            m = self.matrix
+            p = p @ m[:3, :3].T + m[:3, 3]
+            n = n @ np.linalg.inv(m[:3, :3])  # normals transform by the inverse transpose
+            n /= np.maximum(np.linalg.norm(n, axis=2, keepdims=True), 1e-30)
+        return MeshData(p, self.triangles, self.corners, n, uvs, self.material)
+
+
+def read_mesh(ob, depsgraph) -> RawMesh:
     """The evaluated object's triangles (curves, surfaces, metaballs and text converted)."""
     ev = ob.evaluated_get(depsgraph)
     me = ev.to_mesh()
+    matrix = np.array(ob.matrix_world)
     try:
         if me is None or len(me.vertices) == 0:  # nothing to convert, or an empty mesh (no "position")
-            return MeshData(np.zeros((0, 3)), np.zeros((0, 3), np.int32), np.zeros((0, 3), np.int32),
-                            np.zeros((0, 3, 3)), None, np.zeros(0, np.int32))
+            return RawMesh(np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int32), np.zeros((0, 3), np.int32),
+                           np.zeros((0, 3), np.float32), None, np.zeros(0, np.int32), matrix)
         me.calc_loop_triangles()
         n_t, n_v, n_l = len(me.loop_triangles), len(me.vertices), len(me.loops)
         pos = np.empty(n_v * 3, np.float32)
@@ -75,21 +111,19 @@ def mesh_data(ob, depsgraph, world: bool = True) -> MeshData:
         me.corner_normals.foreach_get("vector", cn)
         mat = np.empty(n_t, np.int32)
         me.loop_triangles.foreach_get("material_index", mat)
-        uvs = None
+        uv = None
         if me.uv_layers.active is not None:
             uv = np.empty(n_l * 2, np.float32)
             me.uv_layers.active.data.foreach_get("uv", uv)
-            uvs = uv.reshape(-1, 2)[loops.reshape(-1, 3)]
+            uv = uv.reshape(-1, 2)
     finally:
         ev.to_mesh_clear()
-    p = pos.reshape(-1, 3).astype(np.float64)
-    n = cn.reshape(-1, 3)[loops].reshape(-1, 3, 3).astype(np.float64)
-    if world:
-        m = np.array(ob.matrix_world)
-        p = p @ m[:3, :3].T + m[:3, 3]
-        n = n @ np.linalg.inv(m[:3, :3])  # normals transform by the inverse transpose
-        n /= np.maximum(np.linalg.norm(n, axis=2, keepdims=True), 1e-30)
-    return MeshData(p, tri.reshape(-1, 3), loops.reshape(-1, 3), n, uvs, mat)
+    return RawMesh(pos.reshape(-1, 3), tri.reshape(-1, 3), loops.reshape(-1, 3), cn.reshape(-1, 3), uv, mat, matrix)
+
+
+def mesh_data(ob, depsgraph, world: bool = True) -> MeshData:
+    """The evaluated object's triangles, processed (RawMesh.data)."""
+    return read_mesh(ob, depsgraph).data(world)
 
 
 def reflector_meshes(context, depsgraph=None, objects=None) -> list[Mesh]:
@@ -272,15 +306,27 @@ class DiffuseGroup:
 
 
 def diffuse_geometry(obs, depsgraph, world: bool = True) -> tuple[ReflectedMesh, list[DiffuseGroup]]:
-    """Triangles of objects (world or object space) grouped by material, with normals and UVs.
+    """Triangles of objects (world or object space) grouped by material, with normals and UVs."""
+    raws = [read_mesh(ob, depsgraph) for ob in obs]
+    return diffuse_mesh(raws, world), [g for ob, raw in zip(obs, raws) for g in diffuse_groups(ob, raw)]
+
+
+def diffuse_groups(ob, raw: RawMesh) -> list[DiffuseGroup]:
+    """The object's surface groups, one per material slot its triangles use (diffuse_mesh's labels)."""
+    return [DiffuseGroup(ob.name, material_of(ob, slot)) for slot in np.unique(raw.material).tolist()]
+
+
+def diffuse_mesh(raws: list[RawMesh], world: bool = True) -> ReflectedMesh:
+    """The triangles of objects' meshes (world or object space), labelled by their groups in
+    diffuse_groups order, with normals and UVs (no bpy: it runs on the refinement's threads).
 
     A vertex is shared by the triangles whose corners agree on normal, UV and material, and
     split where they do not (flat shading, seams): as few vertices to morph as possible.
     """
-    positions, normals, uvs, triangles, labels, groups = [], [], [], [], [], []
+    positions, normals, uvs, triangles, labels = [], [], [], [], []
     n_vertices = 0
-    for ob in obs:
-        d = mesh_data(ob, depsgraph, world)
+    for raw in raws:
+        d = raw.data(world)
         order = np.argsort(d.material, kind="stable")
         mat = d.material[order]
         for slot in np.unique(mat).tolist():
@@ -294,14 +340,12 @@ def diffuse_geometry(obs, depsgraph, world: bool = True) -> tuple[ReflectedMesh,
             normals.append(d.corner_normals[sel].reshape(-1, 3)[first])
             uvs.append(uv.reshape(-1, 2)[first])
             triangles.append(inverse.reshape(-1, 3) + n_vertices)
-            labels.append(np.full(len(sel), len(groups)))
-            groups.append(DiffuseGroup(ob.name, material_of(ob, slot)))
+            labels.append(np.full(len(sel), len(labels)))
             n_vertices += len(first)
     if not positions:
-        return ReflectedMesh(np.zeros((0, 3)), np.zeros((0, 3), np.int64),
-                             {"normal": np.zeros((0, 3)), "uv": np.zeros((0, 2))}), []
+        return ReflectedMesh(np.zeros((0, 3)), np.zeros((0, 3), np.int64), {"normal": np.zeros((0, 3)), "uv": np.zeros((0, 2))})
     return ReflectedMesh(np.concatenate(positions), np.concatenate(triangles),
-                         {"normal": np.concatenate(normals), "uv": np.concatenate(uvs)}, np.concatenate(labels)), groups
+                         {"normal": np.concatenate(normals), "uv": np.concatenate(uvs)}, np.concatenate(labels))
 
 
 def _distinct_rows(key: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

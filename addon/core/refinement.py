@@ -1,6 +1,7 @@
 """Static objects made ready for reflection, once per object and cache: culled to what a mirror
 may show (reach.py), refined where a mirror bends them (subdivision.py), and kept in the cache
-folder (derived.py), keyed by the object's world-space triangles and the cache.
+folder (derived.py), keyed by the object's world-space triangles (or a digest of what they are
+made from) and the cache.
 
 Refinement judges an edge from the sampling grid's middle and its corners (what any eye in the
 volume may see). An item of kind "refined" holds the refined positions (float64: they are
@@ -11,6 +12,7 @@ its meta record says how many of the object's triangles were culled.
 from __future__ import annotations
 
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -97,18 +99,27 @@ class Refinements:
                     self.store.save("reach", key, {"voxels": self._reach.voxels.astype(np.uint8)})
             return self._reach
 
-    def get(self, mesh: ReflectedMesh, groups: int, owner: np.ndarray | None = None) -> Refined:
+    def get(self, mesh: ReflectedMesh | Callable[[], ReflectedMesh], groups: int, owner: np.ndarray | None = None,
+            source: str | None = None) -> Refined:
         """One object's triangles (world space, labels < ``groups``), culled and refined.
         ``owner``: per vertex, the reflector it lies on (the mirrors' own triangles, seen in
-        reflections as portals: refined, not culled)."""
-        key = key_of(*_RECIPE, self.cache.inputs_hash, groups, mesh.positions, mesh.triangles,
-                     mesh.attributes["normal"], mesh.attributes["uv"], mesh.labels, "" if owner is None else owner)
+        reflections as portals: refined, not culled). ``source``: a digest of what the
+        triangles are made from (the object's mesh as Blender holds it, and its matrix), which
+        keys the kept refinement instead of the triangles themselves; ``mesh`` may then be a
+        function that makes them, called only when nothing is kept (a warm start of a big
+        scene skips preparing its triangles)."""
+        if source is not None:
+            key = key_of(*_RECIPE, self.cache.inputs_hash, groups, "source", source)
+        else:
+            key = key_of(*_RECIPE, self.cache.inputs_hash, groups, mesh.positions, mesh.triangles,
+                         mesh.attributes["normal"], mesh.attributes["uv"], mesh.labels, "" if owner is None else owner)
         kept = self.store.load("refined", key, schema.REFINED, {"G": max(groups, 1)}, _META)
         if kept is not None:
             a, meta = kept
             fine = ReflectedMesh(a["positions"], a["triangles"].astype(np.int64),
                                  {"normal": a["normal"], "uv": a["uv"]}, a["labels"].astype(np.int64))
             return Refined(fine, meta["triangles"], meta["culled"], True)
+        mesh = mesh() if callable(mesh) else mesh
         if owner is not None or len(mesh.triangles) == 0:
             shown = np.ones(len(mesh.triangles), bool)
         else:
