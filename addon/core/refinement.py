@@ -109,7 +109,7 @@ class Refinements:
         function that makes them, called only when nothing is kept (a warm start of a big
         scene skips preparing its triangles)."""
         if source is not None:
-            key = key_of(*_RECIPE, self.cache.inputs_hash, groups, "source", source)
+            key = key_of(*_RECIPE, self.cache.inputs_hash, groups, "source", source, "" if owner is None else owner)
         else:
             key = key_of(*_RECIPE, self.cache.inputs_hash, groups, mesh.positions, mesh.triangles,
                          mesh.attributes["normal"], mesh.attributes["uv"], mesh.labels, "" if owner is None else owner)
