@@ -343,7 +343,8 @@ def diffuse_mesh(raws: list[RawMesh], world: bool = True) -> ReflectedMesh:
             labels.append(np.full(len(sel), len(labels)))
             n_vertices += len(first)
     if not positions:
-        return ReflectedMesh(np.zeros((0, 3)), np.zeros((0, 3), np.int64), {"normal": np.zeros((0, 3)), "uv": np.zeros((0, 2))})
+        return ReflectedMesh(np.zeros((0, 3)), np.zeros((0, 3), np.int64),
+                             {"normal": np.zeros((0, 3)), "uv": np.zeros((0, 2))})
     return ReflectedMesh(np.concatenate(positions), np.concatenate(triangles),
                          {"normal": np.concatenate(normals), "uv": np.concatenate(uvs)}, np.concatenate(labels))
 

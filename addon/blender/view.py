@@ -144,12 +144,11 @@ class ReflectionView:
         """Refine a static object on the pool: its triangles read here (bpy), the rest there."""
         raw = scn.read_mesh(ob, depsgraph)
         surfaces = [surface_of(g.material) for g in scn.diffuse_groups(ob, raw)]
-        matrix = np.array(ob.matrix_world)
 
         def work():
             # Kept refinements are found by the mesh as read: a warm start prepares no triangles.
             done = self.refinements.get(lambda: scn.diffuse_mesh([raw]), len(surfaces), source=raw.fingerprint())
-            return done, Geometry(done.mesh, surfaces), matrix
+            return done, Geometry(done.mesh, surfaces), raw.matrix
 
         return self._pool.submit(work)
 

@@ -108,11 +108,9 @@ class Refinements:
         keys the kept refinement instead of the triangles themselves; ``mesh`` may then be a
         function that makes them, called only when nothing is kept (a warm start of a big
         scene skips preparing its triangles)."""
-        if source is not None:
-            key = key_of(*_RECIPE, self.cache.inputs_hash, groups, "source", source, "" if owner is None else owner)
-        else:
-            key = key_of(*_RECIPE, self.cache.inputs_hash, groups, mesh.positions, mesh.triangles,
-                         mesh.attributes["normal"], mesh.attributes["uv"], mesh.labels, "" if owner is None else owner)
+        made_of = ("source", source) if source is not None else (
+            mesh.positions, mesh.triangles, mesh.attributes["normal"], mesh.attributes["uv"], mesh.labels)
+        key = key_of(*_RECIPE, self.cache.inputs_hash, groups, *made_of, "" if owner is None else owner)
         kept = self.store.load("refined", key, schema.REFINED, {"G": max(groups, 1)}, _META)
         if kept is not None:
             a, meta = kept
