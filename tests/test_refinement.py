@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from addon.core import BuildSettings, build_cache, cachefile
+from addon.core import BuildSettings, Grid, build_cache, cachefile
 from addon.core.primitives import quad
 from addon.core.derived import FOLDER
 from addon.core.reach import RESOLUTION, Reach, occupied
@@ -145,3 +145,50 @@ def test_a_damaged_kept_refinement_is_made_again(sphere_cache, damage, capsys):
     out = capsys.readouterr().out
     assert "is computed again" in out and out.count("\n") == 1, out
     assert Refinements(cache).get(mesh, 1).reused  # written again, whole
+
+
+@pytest.fixture(scope="module")
+def bowl_cache(tmp_path_factory):
+    """The inside of a hemispherical bowl seen from above: folds and caustics inside it."""
+    from test_charts import _hemisphere_inside
+
+    box = (np.array([-4.0, -4.0, -2.0]), np.array([4.0, 4.0, 6.0]))
+    grid = Grid([0.2, 0.0, 3.8], [0.4, 0.2, 4.0], (2, 2, 2))
+    return build_cache([_hemisphere_inside()], [], grid, BuildSettings(ray_map=128, bounces=1),
+                       tmp_path_factory.mktemp("c") / "bowl.reflmorph", box=box)
+
+
+def _fine_floor(z, half, n):
+    """An n x n vertex grid at height z: a scanned floor, already finer than the rays."""
+    g = np.linspace(-half, half, n)
+    X, Y = np.meshgrid(g, g)
+    P = np.column_stack([X.ravel(), Y.ravel(), np.full(X.size, z)])
+    a = (np.arange(n - 1)[:, None] * n + np.arange(n - 1)).ravel()
+    T = np.concatenate([np.column_stack([a, a + 1, a + n + 1]), np.column_stack([a, a + n + 1, a + n])])
+    return ReflectedMesh(P, T, {"normal": np.tile([0.0, 0.0, 1.0], (len(P), 1)), "uv": P[:, :2].copy()})
+
+
+@pytest.mark.parametrize("mirror, most", [("sphere", 0.9), ("bowl", 1.0)])
+def test_the_spacing_bound_changes_no_refinement(sphere_cache, bowl_cache, mirror, most, monkeypatch):
+    """Refining with the bound on the rays' spacing gives the very triangles refining without
+    it does. Below the sphere a fine floor's points are partly never projected; in the bowl
+    (charts, folds) every voxel the floor crosses is unknown, so there the bound spares nothing."""
+    cache, floors = (sphere_cache, [(-2.5, 2.5, 181)]) if mirror == "sphere" else (bowl_cache, [(-0.8, 1.4, 121)])
+    spacing = Refinements(cache).spacing
+    assert np.array_equal(Refinements(cache).spacing.least, spacing.least)  # a new session: kept
+    least = spacing.at
+    asked = []
+    project_at = cache.project_at
+    monkeypatch.setattr(cache, "project_at", lambda points, *a: asked.append(len(points)) or project_at(points, *a))
+    for z, half, n in floors:
+        floor = _fine_floor(z, half, n)
+        asked.clear()
+        exact = refine(cache, floor)
+        everything = sum(asked)
+        asked.clear()
+        bounded = refine(cache, floor, least=least)
+        assert sum(asked) <= most * everything, (sum(asked), everything)
+        assert len(exact.triangles) > len(floor.triangles)  # refined somewhere: the test has teeth
+        for a, b in ((exact.positions, bounded.positions), (exact.triangles, bounded.triangles),
+                     (exact.labels, bounded.labels)):
+            assert np.array_equal(a, b)

@@ -233,7 +233,7 @@ class Identity:
 
 class ArrayReader:
     """The sizes and arrays read so far from one file of Members (LOCATION, or a derived
-    file's rows: REACH, REFINED)."""
+    file's rows: REACH, SPACING, REFINED)."""
 
     def __init__(self, name: str, sizes: dict, rows: tuple):
         self.name = name
@@ -492,6 +492,11 @@ def _zero_one(a, reader, member, plane):
         reader.bad(member, "holds values other than 0 and 1")
 
 
+def _not_negative(a, reader, member, plane):
+    if np.isnan(a).any() or (a < 0).any():
+        reader.bad(member, "holds negative or undefined spacings")
+
+
 def _triangles(a, reader, member, plane):
     if len(a) and (int(a.min()) < 0 or int(a.max()) >= reader.sizes["n"]):
         reader.bad(member, f"name vertices outside 0..{reader.sizes['n'] - 1}")
@@ -506,6 +511,10 @@ def _labels(a, reader, member, plane):
 REACH = (
     Member("meta", ("U",), (), check=_derived_meta),
     Member("voxels", (U1,), ("R", "R", "R"), check=_zero_one),
+)
+SPACING = (
+    Member("meta", ("U",), (), check=_derived_meta),
+    Member("least", (F4,), ("S", "S", "S"), check=_not_negative),
 )
 REFINED = (
     Member("meta", ("U",), (), check=_derived_meta),

@@ -69,7 +69,7 @@ class Reach:
     def shown(self, positions: np.ndarray, triangles: np.ndarray) -> np.ndarray:
         """(m,) bool: the triangles a mirror may show (see the module docstring)."""
         size = (self.hi - self.lo) / RESOLUTION
-        near = _dilated(self.voxels)
+        near = dilated(self.voxels)
         f = (np.asarray(positions, np.float64) - self.lo) / size
         # A vertex beyond the box by more than a voxel is among no rays (they end at the box).
         inside = ((f >= -1) & (f < RESOLUTION + 1)).all(axis=1)
@@ -81,7 +81,7 @@ class Reach:
         return reached[T].any(axis=1) | wide
 
 
-def _dilated(voxels: np.ndarray) -> np.ndarray:
+def dilated(voxels: np.ndarray) -> np.ndarray:
     """Each voxel or any of its 26 neighbours set."""
     out = voxels.copy()
     for axis in range(3):

@@ -1,7 +1,7 @@
 """Static objects made ready for reflection, once per object and cache: culled to what a mirror
-may show (reach.py), refined where a mirror bends them (subdivision.py), and kept in the cache
-folder (derived.py), keyed by the object's world-space triangles (or a digest of what they are
-made from) and the cache.
+may show (reach.py), refined where a mirror bends them (subdivision.py; points among sparse
+rays are not projected at all, spacing.py), and kept in the cache folder (derived.py), keyed by
+the object's world-space triangles (or a digest of what they are made from) and the cache.
 
 Refinement judges an edge from the sampling grid's middle and its corners (what any eye in the
 volume may see). An item of kind "refined" holds the refined positions (float64: they are
@@ -22,6 +22,9 @@ from .cacheschema import Int
 from .derived import Derived, key_of
 from .projection import IMAGES, image_keys
 from .reach import RESOLUTION, Reach
+from .spacing import CORNERS as SPACING_CORNERS
+from .spacing import RESOLUTION as SPACING_RESOLUTION
+from .spacing import SAFETY, VARIATION, Spacing
 from .subdivision import BOUNDARY_PIXELS, EDGE_PIXELS, MAX_SLOTS, ReflectedMesh, chunked, map_views, subdivide
 
 # Refinement stops at this share of the scene box diagonal: footprints vanish at caustics.
@@ -34,6 +37,7 @@ MAX_EDGE_SHARE = 1 / 48
 MANY_LAYERS = 8
 # What an item's key covers besides its inputs: change it when refinement changes its answer.
 _RECIPE = ("refined", 1, MIN_EDGE_SHARE, MAX_EDGE_SHARE, MANY_LAYERS, MAX_SLOTS, IMAGES, EDGE_PIXELS, BOUNDARY_PIXELS)
+_SPACING_RECIPE = (1, SPACING_RESOLUTION, SAFETY, VARIATION, MANY_LAYERS, IMAGES)
 _META = {"triangles": Int(), "culled": Int()}
 
 
@@ -47,32 +51,38 @@ class Refined:
     reused: bool  # from the derived store
 
 
-def refine(cache, mesh: ReflectedMesh, owner: np.ndarray | None = None) -> ReflectedMesh:
+def refine(cache, mesh: ReflectedMesh, owner: np.ndarray | None = None, least=None) -> ReflectedMesh:
     """Split triangles until every edge spans a few rays where a mirror shows it, judged from
     the sampling grid's middle and its corners. ``owner``: per vertex, the reflector it lies on
-    (-1 for none; a mirror's own points are no reflection of it)."""
+    (-1 for none; a mirror's own points are no reflection of it). ``least``: a lower bound on
+    the rays' spacing at points (Spacing.at), which spares projecting the ends of short edges."""
     if len(mesh.triangles) == 0:
         return mesh
+    attributes = dict(mesh.attributes)
+    attributes["owner"] = np.full((len(mesh.positions), 1), -1.0) if owner is None else \
+        np.asarray(owner, np.float64).reshape(-1, 1)
+    diagonal = float(np.linalg.norm(cache.box[1] - cache.box[0]))
+    fine = subdivide(ReflectedMesh(mesh.positions, mesh.triangles, attributes, mesh.labels), chunked(_views(cache)),
+                     max_edge=diagonal * MAX_EDGE_SHARE, min_edge=diagonal * MIN_EDGE_SHARE, least=least)
+    del fine.attributes["owner"]
+    return fine
+
+
+def _views(cache):
+    """subdivide's views: points projected at the probes, the grid's middle and its corners."""
     g = cache.grid
     n = np.asarray(g.shape) - 1
     layers = cache.layers
     keys = image_keys(layers)
     corners = [(0, 0, 0), (1, 1, 1)] if len(layers) > MANY_LAYERS else list(np.ndindex(2, 2, 2))
     probes = sorted({int(g.index(n // 2))} | {int(g.index(n * np.array(c))) for c in corners})
-    attributes = dict(mesh.attributes)
-    attributes["owner"] = np.full((len(mesh.positions), 1), -1.0) if owner is None else \
-        np.asarray(owner, np.float64).reshape(-1, 1)
 
     def views(points, attrs):
         # A midpoint's owner is its edge's: both ends on one reflector, or -1 with -1.
         who = np.rint(attrs["owner"][:, 0]).astype(np.int64)
         return map_views(cache.project_at(points, probes, who), keys, len(points))
 
-    diagonal = float(np.linalg.norm(cache.box[1] - cache.box[0]))
-    fine = subdivide(ReflectedMesh(mesh.positions, mesh.triangles, attributes, mesh.labels), chunked(views),
-                     max_edge=diagonal * MAX_EDGE_SHARE, min_edge=diagonal * MIN_EDGE_SHARE)
-    del fine.attributes["owner"]
-    return fine
+    return views
 
 
 class Refinements:
@@ -82,22 +92,42 @@ class Refinements:
         self.cache = cache
         self.store = Derived(cache.folder)
         self._reach: Reach | None = None
+        self._spacing: Spacing | None = None
         self._lock = threading.Lock()  # objects are refined in parallel; the reach grid is made once
 
     @property
     def reach(self) -> Reach:
         """The cache's reach grid: kept beside it, else made from every location's octree."""
         with self._lock:
-            if self._reach is None:
-                key = key_of("reach", RESOLUTION, self.cache.inputs_hash)
-                kept = self.store.load("reach", key, schema.REACH, {"R": RESOLUTION})
+            return self._reach_unlocked()
+
+    def _reach_unlocked(self) -> Reach:
+        if self._reach is None:
+            key = key_of("reach", RESOLUTION, self.cache.inputs_hash)
+            kept = self.store.load("reach", key, schema.REACH, {"R": RESOLUTION})
+            if kept is not None:
+                self._reach = Reach(*self.cache.box, kept[0]["voxels"].astype(bool))
+            else:
+                octrees = (self.cache.location(i).octree for i in range(self.cache.grid.count))
+                self._reach = Reach.of(self.cache.box, octrees)
+                self.store.save("reach", key, {"voxels": self._reach.voxels.astype(np.uint8)})
+        return self._reach
+
+    @property
+    def spacing(self) -> Spacing:
+        """The cache's ray spacing bound: kept beside it, else projected at the probes once."""
+        with self._lock:
+            if self._spacing is None:
+                key = key_of("spacing", *_SPACING_RECIPE, self.cache.inputs_hash)
+                kept = self.store.load("spacing", key, schema.SPACING, {"S": SPACING_RESOLUTION})
                 if kept is not None:
-                    self._reach = Reach(*self.cache.box, kept[0]["voxels"].astype(bool))
+                    self._spacing = Spacing(*self.cache.box, kept[0]["least"])
                 else:
-                    octrees = (self.cache.location(i).octree for i in range(self.cache.grid.count))
-                    self._reach = Reach.of(self.cache.box, octrees)
-                    self.store.save("reach", key, {"voxels": self._reach.voxels.astype(np.uint8)})
-            return self._reach
+                    views = _views(self.cache)
+                    self._spacing = Spacing.of(self._reach_unlocked(), lambda points: chunked(views)(
+                        points, {"owner": np.full((len(points), 1), -1.0)}))
+                    self.store.save("spacing", key, {"least": self._spacing.least})
+            return self._spacing
 
     def get(self, mesh: ReflectedMesh | Callable[[], ReflectedMesh], groups: int, owner: np.ndarray | None = None,
             source: str | None = None) -> Refined:
@@ -122,7 +152,10 @@ class Refinements:
             shown = np.ones(len(mesh.triangles), bool)
         else:
             shown = self.reach.shown(mesh.positions, mesh.triangles)
-        fine = refine(self.cache, _subset(mesh, shown), owner)
+        # Projecting the spacing bound's lattice pays off on objects with more points than it.
+        least = self.spacing.at if owner is None and (
+            self._spacing is not None or len(mesh.positions) > SPACING_CORNERS) else None
+        fine = refine(self.cache, _subset(mesh, shown), owner, least)
         # As kept: normals and UVs are only drawn (float32), positions are projected.
         fine = ReflectedMesh(np.asarray(fine.positions, np.float64), fine.triangles,
                              {k: np.asarray(fine.attributes[k], np.float32) for k in ("normal", "uv")}, fine.labels)

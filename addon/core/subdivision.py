@@ -39,15 +39,15 @@ class ReflectedMesh:
             self.labels = np.zeros(len(self.triangles), np.int64)
 
 
-def subdivide(mesh: ReflectedMesh, views, max_edge: float, min_edge: float = 0.0) -> ReflectedMesh:
+def subdivide(mesh: ReflectedMesh, views, max_edge: float, min_edge: float = 0.0, least=None) -> ReflectedMesh:
     """Split edges until each spans at most EDGE_PIXELS rays wherever a mirror shows it.
 
     ``views(points, attributes)`` says where a few probe eyes see each point in each layer, as
     up to M *slots* per point: the view's id (n, M; -1: an empty slot), its ray-map pixel
     coordinates (n, M, 2) and the rays' spacing there (n, M) (map_views). A point is seen in
     few of the views (a chart's layer and its neighbours' margins), so slots, not a column
-    per view, keep memory flat in the number of charts. It is asked again for every new vertex,
-    so refinement follows what the mirrors actually see, and measures an edge in the map itself
+    per view, keep memory flat in the number of charts. It is asked for new vertices too, so
+    refinement follows what the mirrors actually see, and measures an edge in the map itself
     (a reflection squeezed one way is not refined the other). An edge with one end seen in a
     view and the other not straddles the edge of that reflection: it is refined to
     BOUNDARY_PIXELS of the seen end's spacing, so that the band of triangles dropped there stays
@@ -55,12 +55,19 @@ def subdivide(mesh: ReflectedMesh, views, max_edge: float, min_edge: float = 0.0
     corners are all unseen (a floor around a mirror standing on it) still gets vertices where it
     is seen; no edge shorter than ``min_edge`` is split (at a caustic the rays' spacing goes to
     zero).
+
+    ``least(points)``: a lower bound on the rays' spacing at each point in any view (spacing.py;
+    0 where unknown). An edge shorter than BOUNDARY_PIXELS of it at both ends (and than
+    ``max_edge``) is split by no test, so its ends are not asked for: points are projected only
+    when an edge that reaches them needs judging.
     """
     P = np.asarray(mesh.positions, np.float64)
     T = np.asarray(mesh.triangles, np.int64)
     labels = np.asarray(mesh.labels, np.int64)
     attrs = {k: np.asarray(v, np.float64) for k, v in mesh.attributes.items()}
-    view, pixel, spacing = _slots(views(P, attrs))
+    bound = np.zeros(len(P)) if least is None else least(P)
+    known = np.zeros(len(P), bool)  # projected: its slots below are its views
+    view, pixel, spacing = _slots(_none(len(P)))
     first_new = 0  # vertices from here on are new: only edges that reach one are judged again
     for _ in range(_MAX_ROUNDS):
         # An edge between old vertices was judged short before, and still is: only the
@@ -74,9 +81,20 @@ def subdivide(mesh: ReflectedMesh, views, max_edge: float, min_edge: float = 0.0
         judged = np.nonzero(b >= first_new)[0]  # b is the larger index
         ja, jb = a[judged], b[judged]
         length = np.linalg.norm(P[ja] - P[jb], axis=1)
+        ask = np.nonzero(length > np.minimum(max_edge, BOUNDARY_PIXELS * np.minimum(bound[ja], bound[jb])))[0]
+        ja, jb, length = ja[ask], jb[ask], length[ask]
+        need = np.unique(np.concatenate([ja, jb]))
+        need = need[~known[need]]
+        if len(need):
+            seen = _slots(views(P[need], {k: v[need] for k, v in attrs.items()}))
+            width = max(view.shape[1], seen[0].shape[1])
+            view, pixel, spacing = _slots((view, pixel, spacing), width)
+            seen = _slots(seen, width)
+            view[need], pixel[need], spacing[need] = seen
+            known[need] = True
         verdict = _long_edges(view[ja], pixel[ja], spacing[ja], view[jb], pixel[jb], spacing[jb], length)
         verdict |= ((view[ja] < 0).all(axis=1) & (view[jb] < 0).all(axis=1)) & (length > max_edge)
-        long[judged] = verdict & (length > min_edge)
+        long[judged[ask]] = verdict & (length > min_edge)
         if not long.any():
             break
         first_new = len(P)
@@ -85,14 +103,12 @@ def subdivide(mesh: ReflectedMesh, views, max_edge: float, min_edge: float = 0.0
         ea, eb = a[long], b[long]
         new = (P[ea] + P[eb]) / 2
         new_attrs = {k: (v[ea] + v[eb]) / 2 for k, v in attrs.items()}
-        new_view, new_pixel, new_spacing = _slots(views(new, new_attrs))
-        # New vertices may be seen in more views than the old ones, or fewer: one width for both.
-        width = max(view.shape[1], new_view.shape[1])
-        view, pixel, spacing = _slots((view, pixel, spacing), width)
-        new_view, new_pixel, new_spacing = _slots((new_view, new_pixel, new_spacing), width)
         P = np.concatenate([P, new])
         attrs = {k: np.concatenate([v, new_attrs[k]]) for k, v in attrs.items()}
-        view, pixel, spacing = (np.concatenate(x) for x in ((view, new_view), (pixel, new_pixel), (spacing, new_spacing)))
+        bound = np.concatenate([bound, np.zeros(len(new)) if least is None else least(new)])
+        known = np.concatenate([known, np.zeros(len(new), bool)])
+        blank = _slots(_none(len(new)), view.shape[1])
+        view, pixel, spacing = (np.concatenate(x) for x in zip((view, pixel, spacing), blank))
         split, parent = _split(T[active], mid[inv].reshape(-1, 3))
         still = np.ones(len(T), bool)
         still[active] = False
@@ -116,6 +132,11 @@ def chunked(views, size: int = 100_000):
         return tuple(np.concatenate(x) for x in zip(*(_slots(p, width) for p in parts)))
 
     return ask
+
+
+def _none(n: int):
+    """Slots for n points not projected yet: one empty slot each."""
+    return np.full((n, 1), -1), np.full((n, 1, 2), np.nan), np.full((n, 1), np.nan)
 
 
 def _slots(views, width: int | None = None):
