@@ -119,11 +119,12 @@ class ReflectionView:
                            for k, c in enumerate(pieces)]
         self.levels = cache.settings.bounces
         self._pool = ThreadPoolExecutor(max_workers=os.cpu_count() or 1, thread_name_prefix="reflmorph-refine")
-        # The reflectors themselves, as seen in reflections: portals onto the next bounce, chart by chart.
+        # The reflectors themselves, as seen in reflections: portals onto the next bounce, chart by
+        # chart; refined on the pool beside the objects, and always waited for (drawn from the start).
         portals = Geometry(_portals(pieces), [Surface(portal=int(k)) for k in charts.portal_ids(pieces)])
-        portals = Geometry(self.refinements.get(portals.mesh, len(portals.surfaces), portals.vertex_owner()).mesh,
-                           portals.surfaces)
-        self.static: dict = {PORTALS: portals}  # part key -> Geometry drawn as static
+        refining_portals = self._pool.submit(self.refinements.get, portals.mesh, len(portals.surfaces),
+                                             portals.vertex_owner())
+        self.static: dict = {}  # part key -> Geometry drawn as static
         self.refined: dict[str, Refined] = {}  # static object -> what its refinement did
         self._matrices: dict[str, np.ndarray] = {}  # static object -> its matrix_world when refined
         self._refining: dict[str, Future] = {}
@@ -132,6 +133,7 @@ class ReflectionView:
         self.moving_geometry = {ob.name: self._moving(ob, depsgraph) for ob in diffuse if ob.reflmorph.dynamic}
         for ob in _nearest_first([ob for ob in diffuse if not ob.reflmorph.dynamic], depsgraph, self.cache.reflector_box):
             self._refining[ob.name] = self._refine(ob, depsgraph)
+        self.static[PORTALS] = Geometry(refining_portals.result().mesh, portals.surfaces)
         if wait:
             for name, future in self._refining.items():
                 self._adopt(name, future.result())
