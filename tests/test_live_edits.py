@@ -142,3 +142,28 @@ def test_an_unprepared_cell_does_not_hold_the_frame(edit_scene):
     cache.wait_background(120)
     view.items(there, objects, "viewport", wait=False)
     assert path._cell.key == cache.locate(there).cell and path._cell.complete
+
+
+def test_a_moving_object_is_refined_once_over_two_starts(edit_scene, monkeypatch):
+    """A moving object's refinement, made where it stands, is kept like a static one's: the next
+    start with the object there refines nothing and draws the same frame."""
+    bpy, cache = _open(edit_scene)
+    from addon.blender import view
+    from addon.blender.view import ReflectionView
+    from addon.core import refinement
+
+    bpy.context.scene.objects["Ball"].reflmorph.dynamic = True
+    refined = []
+    refine = refinement.refine
+    for module in (refinement, view):  # refined through the kept refinements, or directly
+        monkeypatch.setattr(module, "refine", lambda cache, mesh, *a: refined.append(len(mesh.triangles))
+                            or refine(cache, mesh, *a))
+    first = ReflectionView(bpy.context, cache, path="CPU")
+    assert "Ball" in first.moving_geometry and refined  # the ball, at least, refined by this start
+    refined.clear()
+    again = ReflectionView(bpy.context, cache, path="CPU")
+    assert refined == []
+    ball = (first.moving_geometry["Ball"].mesh, again.moving_geometry["Ball"].mesh)
+    assert np.array_equal(ball[0].triangles, ball[1].triangles) and np.allclose(ball[0].positions, ball[1].positions)
+    frame = _frame(bpy, cache, first)
+    assert red(frame).sum() > 0 and _differs(frame, _frame(bpy, cache, again)) < 1e-3

@@ -130,7 +130,8 @@ class ReflectionView:
         self._refining: dict[str, Future] = {}
         self._edited: dict[str, _Edited] = {}
         diffuse = scn.diffuse_objects(context)
-        self.moving_geometry = {ob.name: self._moving(ob, depsgraph) for ob in diffuse if ob.reflmorph.dynamic}
+        self.moving_geometry = {ob.name: self._moving(ob, depsgraph, kept=True) for ob in diffuse
+                                if ob.reflmorph.dynamic}
         for ob in _nearest_first([ob for ob in diffuse if not ob.reflmorph.dynamic], depsgraph, self.cache.reflector_box):
             self._refining[ob.name] = self._refine(ob, depsgraph)
         self.static[PORTALS] = Geometry(refining_portals.result().mesh, portals.surfaces)
@@ -203,12 +204,19 @@ class ReflectionView:
     def static_vertices(self) -> int:
         return sum(len(g.mesh.positions) for g in self.static.values())
 
-    def _moving(self, ob, depsgraph, refined: bool = True) -> Geometry:
-        """Refined in world space where the object is now (``refined``: else as it is), kept in
+    def _moving(self, ob, depsgraph, refined: bool = True, kept: bool = False) -> Geometry:
+        """Refined in world space where the object is now (``refined``: else as it is; ``kept``:
+        reusing a refinement kept from a start with the object there, and keeping it), held in
         object space to follow it."""
-        mesh, groups = scn.diffuse_geometry([ob], depsgraph)
-        fine = refine(self.cache, mesh) if refined else mesh
-        return _in_object_space(Geometry(fine, [surface_of(g.material) for g in groups]), np.array(ob.matrix_world))
+        raw = scn.read_mesh(ob, depsgraph)
+        groups = scn.diffuse_groups(ob, raw)
+        if kept:
+            fine = self.refinements.get(lambda: scn.diffuse_mesh([raw]), len(groups), source=raw.fingerprint(),
+                                        cull=False).mesh
+        else:
+            mesh = scn.diffuse_mesh([raw])
+            fine = refine(self.cache, mesh) if refined else mesh
+        return _in_object_space(Geometry(fine, [surface_of(g.material) for g in groups]), raw.matrix)
 
     def refresh_moving(self, context, names, depsgraph=None):
         """Rebuild moving objects whose geometry changed (a deformation, not just a move)."""

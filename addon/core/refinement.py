@@ -130,17 +130,18 @@ class Refinements:
             return self._spacing
 
     def get(self, mesh: ReflectedMesh | Callable[[], ReflectedMesh], groups: int, owner: np.ndarray | None = None,
-            source: str | None = None) -> Refined:
+            source: str | None = None, cull: bool = True) -> Refined:
         """One object's triangles (world space, labels < ``groups``), culled and refined.
         ``owner``: per vertex, the reflector it lies on (the mirrors' own triangles, seen in
         reflections as portals: refined, not culled). ``source``: a digest of what the
         triangles are made from (the object's mesh as Blender holds it, and its matrix), which
         keys the kept refinement instead of the triangles themselves; ``mesh`` may then be a
         function that makes them, called only when nothing is kept (a warm start of a big
-        scene skips preparing its triangles)."""
+        scene skips preparing its triangles). ``cull``: else every triangle is kept (a moving
+        object, refined where it is, may move to where rays pass)."""
         made_of = ("source", source) if source is not None else (
             mesh.positions, mesh.triangles, mesh.attributes["normal"], mesh.attributes["uv"], mesh.labels)
-        key = key_of(*_RECIPE, self.cache.inputs_hash, groups, *made_of, "" if owner is None else owner)
+        key = key_of(*_RECIPE, self.cache.inputs_hash, groups, *made_of, "" if owner is None else owner, cull)
         kept = self.store.load("refined", key, schema.REFINED, {"G": max(groups, 1)}, _META)
         if kept is not None:
             a, meta = kept
@@ -148,7 +149,7 @@ class Refinements:
                                  {"normal": a["normal"], "uv": a["uv"]}, a["labels"].astype(np.int64))
             return Refined(fine, meta["triangles"], meta["culled"], True)
         mesh = mesh() if callable(mesh) else mesh
-        if owner is not None or len(mesh.triangles) == 0:
+        if owner is not None or not cull or len(mesh.triangles) == 0:
             shown = np.ones(len(mesh.triangles), bool)
         else:
             shown = self.reach.shown(mesh.positions, mesh.triangles)
