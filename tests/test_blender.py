@@ -230,3 +230,41 @@ def test_after_a_command_line_build_the_panel_uses_the_cache(bpy, tmp_path):
     assert bpy.ops.reflmorph.live() == {"FINISHED"}
     assert live.session().cache.settings.ray_map == 48 and bpy.data.objects["Mirror"].reflmorph.reflector
     live.stop(bpy.context)
+
+
+def test_diffuse_vertices_are_shared_where_corners_agree(bpy):
+    """A vertex is split exactly where its corners differ in normal, UV or material: a flat
+    cube has 24 (4 per face), a smooth UV sphere one per distinct (vertex, UV) pair and
+    material, and every corner keeps Blender's own position, normal and UV."""
+    from addon.blender import scene as scn
+
+    bpy.ops.mesh.primitive_cube_add(location=(-2, 0, 0), rotation=(0.3, 0.2, 0.1))
+    cube = bpy.context.active_object
+    bpy.ops.mesh.primitive_uv_sphere_add(location=(1, 2, 3))
+    bpy.ops.object.shade_smooth()
+    sphere = bpy.context.active_object
+    for k in range(2):
+        sphere.data.materials.append(bpy.data.materials.new(f"half {k}"))
+    faces = sphere.data.polygons
+    centre_z = np.array([f.center.z for f in faces])
+    faces.foreach_set("material_index", (centre_z > 0).astype(np.int32))
+    sphere.data.update()
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    raws = [scn.read_mesh(ob, depsgraph) for ob in (cube, sphere)]
+    mesh = scn.diffuse_mesh(raws)
+    me = sphere.data
+    vertex = np.array([loop.vertex_index for loop in me.loops])
+    uv = np.array([d.uv[:] for d in me.uv_layers.active.data])
+    material = np.array([f.material_index for f in faces for _ in f.loop_indices])
+    distinct = len(np.unique(np.column_stack([vertex, np.round(uv, 6), material]), axis=0))
+    assert np.bincount(mesh.labels).tolist() == [12, *np.bincount(raws[1].material).tolist()]
+    assert len(mesh.positions) == 24 + distinct
+    offset = 0
+    for raw, ob in zip(raws, (cube, sphere)):
+        d = raw.data()
+        T = mesh.triangles[offset:offset + len(raw.triangles)]
+        order = np.argsort(raw.material, kind="stable")
+        assert np.allclose(mesh.positions[T], d.positions[d.triangles[order]])
+        assert np.allclose(mesh.attributes["normal"][T], d.corner_normals[order], atol=1e-6)
+        assert np.allclose(mesh.attributes["uv"][T], d.uvs[order])
+        offset += len(raw.triangles)

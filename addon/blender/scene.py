@@ -74,7 +74,7 @@ class RawMesh:
         """A digest of everything the object's MeshData and diffuse mesh are made from (its
         label names their processing: change it when data() or diffuse_mesh() changes its answer)."""
         uv = np.zeros(0, np.float32) if self.loop_uvs is None else self.loop_uvs
-        return key_of("raw mesh", self.positions, self.triangles, self.corners, self.loop_normals, uv,
+        return key_of("raw mesh", 2, self.positions, self.triangles, self.corners, self.loop_normals, uv,
                       self.material, np.asarray(self.matrix, np.float64))
 
     def data(self, world: bool = True) -> MeshData:
@@ -321,27 +321,41 @@ def diffuse_mesh(raws: list[RawMesh], world: bool = True) -> ReflectedMesh:
     diffuse_groups order, with normals and UVs (no bpy: it runs on the refinement's threads).
 
     A vertex is shared by the triangles whose corners agree on normal, UV and material, and
-    split where they do not (flat shading, seams): as few vertices to morph as possible.
+    split where they do not (flat shading, seams): as few vertices to morph as possible. The
+    corners are merged as Blender's loops (a quad's two triangles share two), each loop's
+    normal and UV compared to 1e-5 and 1e-6.
     """
     positions, normals, uvs, triangles, labels = [], [], [], [], []
-    n_vertices = 0
+    n_vertices = n_labels = 0
     for raw in raws:
-        d = raw.data(world)
-        order = np.argsort(d.material, kind="stable")
-        mat = d.material[order]
-        for slot in np.unique(mat).tolist():
-            sel = order[mat == slot]
-            uv = d.uvs[sel] if d.uvs is not None else np.zeros((len(sel), 3, 2))
-            key = np.concatenate([d.triangles[sel].reshape(-1, 1), np.round(d.corner_normals[sel].reshape(-1, 3), 5),
-                                  np.round(uv.reshape(-1, 2), 6)], axis=1)
-            first, inverse = _distinct_rows(key)
-            corner_vertex = d.triangles[sel].reshape(-1)[first]
-            positions.append(d.positions[corner_vertex])
-            normals.append(d.corner_normals[sel].reshape(-1, 3)[first])
-            uvs.append(uv.reshape(-1, 2)[first])
-            triangles.append(inverse.reshape(-1, 3) + n_vertices)
-            labels.append(np.full(len(sel), len(labels)))
-            n_vertices += len(first)
+        if len(raw.triangles) == 0:
+            continue
+        p, n = raw.positions.astype(np.float64), raw.loop_normals.astype(np.float64)
+        if world:
+            m = raw.matrix
+            p = p @ m[:3, :3].T + m[:3, 3]
+            n = n @ np.linalg.inv(m[:3, :3])  # normals transform by the inverse transpose
+            n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-30)
+        uv = raw.loop_uvs if raw.loop_uvs is not None else np.zeros((len(n), 2))
+        slots, label = np.unique(raw.material, return_inverse=True)
+        # Per loop: its vertex and its triangles' group (a loop is a corner of one face).
+        vertex = np.zeros(len(n), np.int64)
+        vertex[raw.corners] = raw.triangles
+        group = np.full(len(n), -1, np.int64)
+        group[raw.corners] = label[:, None]
+        used = np.nonzero(group >= 0)[0]
+        first, inverse = _distinct_rows(group[used], vertex[used], np.rint(n[used] * 1e5).astype(np.int64),
+                                        np.rint(uv[used].astype(np.float64) * 1e6).astype(np.int64))
+        loop_vertex = np.zeros(len(n), np.int64)
+        loop_vertex[used] = inverse + n_vertices
+        order = np.argsort(label, kind="stable")  # each group's triangles together, in group order
+        positions.append(p[vertex[used[first]]])
+        normals.append(n[used[first]])
+        uvs.append(uv[used[first]])
+        triangles.append(loop_vertex[raw.corners[order]])
+        labels.append(label[order] + n_labels)
+        n_vertices += len(first)
+        n_labels += len(slots)
     if not positions:
         return ReflectedMesh(np.zeros((0, 3)), np.zeros((0, 3), np.int64),
                              {"normal": np.zeros((0, 3)), "uv": np.zeros((0, 2))})
@@ -349,18 +363,19 @@ def diffuse_mesh(raws: list[RawMesh], world: bool = True) -> ReflectedMesh:
                          {"normal": np.concatenate(normals), "uv": np.concatenate(uvs)}, np.concatenate(labels))
 
 
-def _distinct_rows(key: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(first row of each distinct row, each row's distinct index) of corner keys (vertex,
-    normal, uv): a smooth mesh without seams has one row per vertex, found by sorting the
-    vertex column alone; else every column is compared (np.unique's row sort, ~10x slower)."""
-    vertex = key[:, 0].astype(np.int64)
-    order = np.argsort(vertex, kind="stable")
-    starts = np.r_[True, vertex[order][1:] != vertex[order][:-1]]
-    group = np.cumsum(starts) - 1
-    lead = order[starts]
-    if np.array_equal(key[order], key[lead][group]):
-        inverse = np.empty(len(key), np.int64)
-        inverse[order] = group
-        return lead, inverse
+def _distinct_rows(group, vertex, normal, uv) -> tuple[np.ndarray, np.ndarray]:
+    """(first row of each distinct row, each row's distinct index, ascending in the rows'
+    order) of loop keys (group, vertex, quantised normal (n, 3) and uv (n, 2)): a smooth mesh
+    without seams has one row per (group, vertex), found by sorting that pair alone; else every
+    column is compared (np.unique's row sort, ~10x slower)."""
+    pair = group * (int(vertex.max(initial=0)) + 1) + vertex
+    order = np.argsort(pair, kind="stable")
+    inner = pair[order][1:] == pair[order][:-1]  # a row and the one before it share their pair
+    if not any((c[order][1:] != c[order][:-1])[inner].any() for c in (*normal.T, *uv.T)):
+        starts = np.r_[True, ~inner]
+        inverse = np.empty(len(pair), np.int64)
+        inverse[order] = np.cumsum(starts) - 1
+        return order[starts], inverse
+    key = np.column_stack([group, vertex, normal, uv])
     _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
     return first, inverse.reshape(-1)
