@@ -6,8 +6,9 @@ octree's tubes cover every point among the map's rays, octree.py), so a point in
 voxel at every location is shown by no mirror to any eye in the sampling volume: the CPU path
 draws a triangle only where a corner sees all three vertices, the GPU path only where the
 compute morph finds them. A triangle is culled when all three vertices lie in voxels whose
-neighbourhood (one voxel around) is empty, and it is no wider than a voxel, so it lies inside
-that neighbourhood; wider triangles are kept (refinement splits them where a mirror shows them).
+neighbourhood (one voxel around) is empty, and its vertices' voxels are at most one apart along
+each axis, so every voxel it crosses is a neighbour of each vertex's; wider triangles are kept
+(refinement splits them where a mirror shows them).
 
 Voxels: RESOLUTION per side of the scene box, x fastest in ``voxels.ravel()`` order of [x, y, z]
 indexing; a leaf deeper than the grid marks its whole voxel, a shallower one its whole block.
@@ -70,13 +71,15 @@ class Reach:
         """(m,) bool: the triangles a mirror may show (see the module docstring)."""
         size = (self.hi - self.lo) / RESOLUTION
         near = dilated(self.voxels)
-        f = (np.asarray(positions, np.float64) - self.lo) / size
-        # A vertex beyond the box by more than a voxel is among no rays (they end at the box).
-        inside = ((f >= -1) & (f < RESOLUTION + 1)).all(axis=1)
-        v = np.clip(np.floor(f).astype(np.int64), 0, RESOLUTION - 1)
-        reached = inside & near[v[:, 0], v[:, 1], v[:, 2]]
-        T = np.asarray(triangles, np.int64)
-        corners = f[T]
+        # A vertex beyond the box by more than a voxel is among no rays (they end at the box):
+        # its voxel index is RESOLUTION + 1 away from the box's, never reached.
+        f = np.floor((np.asarray(positions, np.float64) - self.lo) / size)
+        v = np.clip(f, -2, RESOLUTION + 1).astype(np.int32)
+        inside = ((v >= -1) & (v <= RESOLUTION)).all(axis=1)
+        w = np.clip(v, 0, RESOLUTION - 1)
+        reached = inside & near[w[:, 0], w[:, 1], w[:, 2]]
+        T = np.asarray(triangles)
+        corners = v[T]  # (m, 3, 3)
         wide = (corners.max(axis=1) - corners.min(axis=1) > 1).any(axis=1)
         return reached[T].any(axis=1) | wide
 
