@@ -20,6 +20,7 @@ EDGE_PIXELS = 8.0
 BOUNDARY_PIXELS = 1.5
 STRADDLE_PIXELS = 4 * EDGE_PIXELS
 _MAX_ROUNDS = 12
+EDGE_CHUNK = 200_000
 # Views kept per point (map_views): a point is seen by each probe in its chart's layer, a
 # neighbour's margin or two and a bounce or two; beyond this many the first ones judge.
 MAX_SLOTS = 12
@@ -73,9 +74,9 @@ def subdivide(mesh: ReflectedMesh, views, max_edge: float, min_edge: float = 0.0
         # An edge between old vertices was judged short before, and still is: only the
         # triangles with a new vertex can split (each edge's verdict is its own).
         active = np.nonzero((T >= first_new).any(axis=1))[0]
-        e = T[active][:, [0, 1, 1, 2, 2, 0]].reshape(-1, 3, 2)
-        key = np.minimum(e[..., 0], e[..., 1]) * len(P) + np.maximum(e[..., 0], e[..., 1])
-        uniq, inv = np.unique(key.ravel(), return_inverse=True)
+        start, end = T[active], T[active][:, [1, 2, 0]]  # edges v0v1, v1v2, v2v0
+        uniq, inv = np.unique(np.minimum(start, end) * len(P) + np.maximum(start, end), return_inverse=True)
+        del start, end
         a, b = uniq // len(P), uniq % len(P)
         long = np.zeros(len(uniq), bool)
         judged = np.nonzero(b >= first_new)[0]  # b is the larger index
@@ -92,9 +93,7 @@ def subdivide(mesh: ReflectedMesh, views, max_edge: float, min_edge: float = 0.0
             seen = _slots(seen, width)
             view[need], pixel[need], spacing[need] = seen
             known[need] = True
-        verdict = _long_edges(view[ja], pixel[ja], spacing[ja], view[jb], pixel[jb], spacing[jb], length)
-        verdict |= ((view[ja] < 0).all(axis=1) & (view[jb] < 0).all(axis=1)) & (length > max_edge)
-        long[judged[ask]] = verdict & (length > min_edge)
+        long[judged[ask]] = _verdicts((view, pixel, spacing), ja, jb, length, max_edge) & (length > min_edge)
         if not long.any():
             break
         first_new = len(P)
@@ -118,10 +117,10 @@ def subdivide(mesh: ReflectedMesh, views, max_edge: float, min_edge: float = 0.0
     return ReflectedMesh(P, T[order], attrs, labels[order])
 
 
-def chunked(views, size: int = 100_000):
+def chunked(views, size: int = 50_000):
     """``views`` asked for at most ``size`` points at a time: the projections behind an answer
     take ~200 bytes per point, probe and layer, so a million vertices at nine probes would hold
-    ~2 GB at once."""
+    ~2 GB at once (50k: ~100 MB, and no slower)."""
 
     def ask(points, attributes):
         if len(points) <= size:
@@ -140,8 +139,8 @@ def _none(n: int):
 
 
 def _slots(views, width: int | None = None):
-    """A views() answer as (view int64, pixel float32, spacing float32), widened to ``width`` slots."""
-    view, pixel, spacing = (np.asarray(views[0], np.int64), np.asarray(views[1], np.float32),
+    """A views() answer as (view int32, pixel float32, spacing float32), widened to ``width`` slots."""
+    view, pixel, spacing = (np.asarray(views[0], np.int32), np.asarray(views[1], np.float32),
                             np.asarray(views[2], np.float32))
     if width is not None and view.shape[1] != width:
         pad = width - view.shape[1]
@@ -149,6 +148,19 @@ def _slots(views, width: int | None = None):
         pixel = np.pad(pixel, ((0, 0), (0, pad), (0, 0)), constant_values=np.nan)
         spacing = np.pad(spacing, ((0, 0), (0, pad)), constant_values=np.nan)
     return view, pixel, spacing
+
+
+def _verdicts(slots, ja, jb, length, max_edge: float) -> np.ndarray:
+    """(E,) bool: the edges ja-jb to split, judged EDGE_CHUNK at a time: their ends' slots
+    gathered (E, M) and compared (E, M, M) would hold ~1 kB per edge at once."""
+    view, pixel, spacing = slots
+    out = np.zeros(len(ja), bool)
+    for i in range(0, len(ja), EDGE_CHUNK):
+        a, b, d = ja[i:i + EDGE_CHUNK], jb[i:i + EDGE_CHUNK], length[i:i + EDGE_CHUNK]
+        va, vb = view[a], view[b]
+        out[i:i + EDGE_CHUNK] = _long_edges(va, pixel[a], spacing[a], vb, pixel[b], spacing[b], d) | (
+            (va < 0).all(axis=1) & (vb < 0).all(axis=1) & (d > max_edge))
+    return out
 
 
 def _long_edges(va, pa, sa, vb, pb, sb, length) -> np.ndarray:
