@@ -144,6 +144,33 @@ def test_an_unprepared_cell_does_not_hold_the_frame(edit_scene):
     assert path._cell.key == cache.locate(there).cell and path._cell.complete
 
 
+def test_a_cell_without_its_data_does_not_hold_the_gpu_paths_frame(edit_scene):
+    """GPU path, a viewport: its first frame draws nothing rather than wait for the corners'
+    data; a jump into a cell whose data are not at hand keeps drawing the cell it was in until
+    the background has made them."""
+    bpy, cache = _open(edit_scene)
+    from addon.blender.view import ReflectionView
+    from addon.core.gpu_data import GpuLocations
+
+    view = ReflectionView(bpy.context, cache, path="GPU")
+    if view.path != "GPU":
+        pytest.skip("no compute shaders here")
+    objects = bpy.context.scene.objects
+    here, there = np.array([4.75, 0.0, 0.4]), np.array([5.3, 0.0, 0.4])
+    assert view.items(here, objects, "viewport", wait=False) == [] and view.poll(bpy.context)
+    cache.wait_background(120)
+    ready = view.items(here, objects, "viewport", wait=False)
+    path = view.viewport("viewport")
+    assert len(ready) > 0 and path._cell.key == cache.locate(here).cell
+    cache.wait_background(120)  # the neighbours' data, made ahead of the eye: forgotten below
+    view.scene.locations = GpuLocations(cache, cache.resident)
+    jumped = view.items(there, objects, "viewport", wait=False)
+    assert path._cell.key == cache.locate(here).cell and len(jumped) == len(ready)  # the old cell stands in
+    cache.wait_background(120)
+    view.items(there, objects, "viewport", wait=False)
+    assert path._cell.key == cache.locate(there).cell and not view.scene.pending()
+
+
 def test_a_moving_object_is_refined_once_over_two_starts(edit_scene, monkeypatch):
     """A moving object's refinement, made where it stands, is kept like a static one's: the next
     start with the object there refines nothing and draws the same frame."""

@@ -143,6 +143,10 @@ class GpuLocations:
     def _make(self, index: int) -> dict[tuple, GpuLayer]:
         return {g.key: g for g in gpu_layers(self.cache.location(index), self.fine)}
 
+    def has(self, indices) -> bool:
+        """Whether every one of ``indices``' layers is at hand (at() would not wait)."""
+        return all(int(i) in self._done for i in indices)
+
     def prefetch(self, indices):
         """Compute ``indices``' layers on the background thread; returns its future."""
         return self.cache.background(lambda: [self.at(i) for i in indices])

@@ -13,6 +13,10 @@ class Lru:
         self._items: OrderedDict = OrderedDict()
         self._lock = threading.Lock()
 
+    def __contains__(self, key) -> bool:
+        with self._lock:
+            return key in self._items
+
     def get(self, key, make: Callable):
         """The value of ``key``, made by ``make(key)`` when missing (outside the lock: two
         threads may both make it, the later one is kept)."""

@@ -6,7 +6,9 @@ Per frame the CPU only fills a uniform buffer per layer and mesh (gpu_layout.MOR
 eye, the cell's corners and weights) and the object matrices; textures change when an eye
 enters another cell (the corners' ray maps and seed grids: GpuCell) or when a mesh deforms (its
 vertices: GpuMesh). Rigid motion is the model matrix. GpuScene holds what every viewport shares,
-GpuPath is one viewport's (the cell its eye is in).
+GpuPath is one viewport's (the cell its eye is in). A viewport entering a cell whose corners'
+data are not at hand (a jump: ~3 s of reading and packing on the main thread) keeps drawing
+the cell it was in, weighted at its nearest point to the eye, while the background makes them.
 """
 
 from __future__ import annotations
@@ -118,6 +120,7 @@ class GpuScene:
         self._cells = weakref.WeakValueDictionary()  # cell -> GpuCell, while a viewport draws it
         self.cells_prepared = 0  # cells made ready to draw (each a cell change's cost)
         self.prefetched = None  # the future of the latest cell's neighbours' data
+        self._preparing: dict = {}  # cell -> the future of its corners' data, made in the background
         self._params = gpu.types.GPUUniformBuf(gpu.types.Buffer("FLOAT", MORPH_PARAMS.floats,
                                                                 np.zeros(MORPH_PARAMS.floats, np.float32)))
 
@@ -140,7 +143,18 @@ class GpuScene:
         self.moving.pop(name, None)
 
     def pending(self) -> bool:
-        return False  # nothing is prepared in the background but location data
+        """Whether a cell a viewport waits for is being prepared in the background."""
+        self._preparing = {k: f for k, f in self._preparing.items() if not f.done()}
+        return bool(self._preparing)
+
+    def ready(self, cell) -> bool:
+        """Whether the cell can be drawn without waiting: in use, or its corners' data at hand."""
+        return cell.cell in self._cells or self.locations.has(cell.corners)
+
+    def prepare(self, cell):
+        """Make the cell's corners' data in the background (once per cell)."""
+        if cell.cell not in self._preparing:
+            self._preparing[cell.cell] = self.locations.prefetch(dict.fromkeys(cell.corners.tolist()))
 
     def cell(self, cell) -> GpuCell:
         ready = self._cells.get(cell.cell)
@@ -195,18 +209,26 @@ class GpuPath:
 
     def update(self, eye, objects, wait: bool = True) -> list[DrawItem]:
         """What to draw for ``eye``; ``objects`` maps names to objects (moving ones' matrices).
-        A cell's textures are made on entry (``wait`` is the CPU path's)."""
+        ``wait``: make the eye's cell now if its data are not at hand (an offscreen render);
+        else (the viewport) keep drawing the cell drawn before (nothing, at first) until they are."""
         scene = self.scene
         eye = np.asarray(eye, np.float64)
         cell = scene.cache.locate(eye)
         if self._cell is None or self._cell.key != cell.cell:
-            self._cell = scene.cell(cell)
+            if wait or scene.ready(cell):
+                self._cell = scene.cell(cell)
+            else:
+                scene.prepare(cell)
+                if self._cell is None:
+                    return []
         meshes = [(gmesh, np.eye(4)) for gmesh in scene.static.values()]
         for name, gmesh in scene.moving.items():
             ob = objects.get(name)
             if ob is not None:
                 meshes.append((gmesh, np.array(ob.matrix_world)))
-        return scene.morph(self._cell, cell, eye, meshes)
+        drawn = self._cell
+        where = cell if drawn.key == cell.cell else scene.cache.grid.locate_in(drawn.key, eye)
+        return scene.morph(drawn, where, eye, meshes)
 
     def draws(self, key) -> bool:
         return key in self.scene.static
