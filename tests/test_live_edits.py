@@ -175,16 +175,14 @@ def test_a_moving_object_is_refined_once_over_two_starts(edit_scene, monkeypatch
     """A moving object's refinement, made where it stands, is kept like a static one's: the next
     start with the object there refines nothing and draws the same frame."""
     bpy, cache = _open(edit_scene)
-    from addon.blender import view
     from addon.blender.view import ReflectionView
     from addon.core import refinement
 
     bpy.context.scene.objects["Ball"].reflmorph.dynamic = True
     refined = []
-    refine = refinement.refine
-    for module in (refinement, view):  # refined through the kept refinements, or directly
-        monkeypatch.setattr(module, "refine", lambda cache, mesh, *a: refined.append(len(mesh.triangles))
-                            or refine(cache, mesh, *a))
+    refine = refinement.refine  # what kept refinements and those made anew both call
+    monkeypatch.setattr(refinement, "refine", lambda cache, mesh, *a: refined.append(len(mesh.triangles))
+                        or refine(cache, mesh, *a))
     first = ReflectionView(bpy.context, cache, path="CPU")
     assert "Ball" in first.moving_geometry and refined  # the ball, at least, refined by this start
     refined.clear()

@@ -364,8 +364,8 @@ def diffuse_mesh(raws: list[RawMesh], world: bool = True) -> ReflectedMesh:
 
 
 def _distinct_rows(group, vertex, normal, uv) -> tuple[np.ndarray, np.ndarray]:
-    """(first row of each distinct row, each row's distinct index, ascending in the rows'
-    order) of loop keys (group, vertex, quantised normal (n, 3) and uv (n, 2)): a smooth mesh
+    """(first row of each distinct row, each row's distinct index, numbered in (group, vertex,
+    ...) order) of loop keys (group, vertex, quantised normal (n, 3) and uv (n, 2)): a smooth mesh
     without seams has one row per (group, vertex), found by sorting that pair alone; else every
     column is compared (np.unique's row sort, ~10x slower)."""
     pair = group * (int(vertex.max(initial=0)) + 1) + vertex

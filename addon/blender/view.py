@@ -14,7 +14,7 @@ import numpy as np
 
 from ..core import charts
 from ..core.mesh import vertex_normals
-from ..core.refinement import Refined, Refinements, refine
+from ..core.refinement import Refined, Refinements
 from ..core.subdivision import ReflectedMesh
 from . import scene as scn
 from .gpu import envmap, shaders
@@ -215,7 +215,7 @@ class ReflectionView:
                                         cull=False).mesh
         else:
             mesh = scn.diffuse_mesh([raw])
-            fine = refine(self.cache, mesh) if refined else mesh
+            fine = self.refinements.refine(mesh) if refined else mesh
         return _in_object_space(Geometry(fine, [surface_of(g.material) for g in groups]), raw.matrix)
 
     def refresh_moving(self, context, names, depsgraph=None):

@@ -91,6 +91,10 @@ class Cache:
     def locate(self, eye) -> CellLocation:
         return self.grid.locate(eye)
 
+    def has(self, indices) -> bool:
+        """Whether every one of the locations ``indices`` is loaded (location() would not read)."""
+        return all(int(i) in self._loaded for i in indices)
+
     def location(self, index: int) -> LocationProjector:
         """The projector of one sampling location (loaded from disk on first use)."""
         return self._loaded.get(int(index), self._read)

@@ -24,25 +24,33 @@ import numpy as np
 # octree's fixed depth is 5 (32 per side), so its crowded leaves are finer than this already.
 LEVEL = 6
 RESOLUTION = 2 ** LEVEL
-_OCTANTS = np.array([[o & 1, (o >> 1) & 1, (o >> 2) & 1] for o in range(8)], np.int64)
+OCTANTS = np.array([[o & 1, (o >> 1) & 1, (o >> 2) & 1] for o in range(8)], np.int64)
 
 
-def occupied(octree) -> np.ndarray:
-    """(R, R, R) bool: the voxels some non-empty leaf of ``octree`` touches."""
-    grid = np.zeros((RESOLUTION,) * 3, bool)
-    nodes, ijk = np.zeros(1, np.int64), np.zeros((1, 3), np.int64)
-    full = np.zeros((0, 3), np.int64)  # blocks of non-empty leaves above this depth, at this depth
+def occupied(octree, level: int = LEVEL, layer: int | None = None) -> np.ndarray:
+    """(R, R, R) bool, R = 2**level: the voxels some leaf of ``octree`` holding seeds (of its
+    ``layer``, if given) touches."""
+    counts = np.diff(octree.offsets.astype(np.int64)).reshape(-1, octree.n_layers)
+    holds = counts.sum(axis=1) > 0 if layer is None else counts[:, layer] > 0
     node = octree.node.astype(np.int64)
-    for depth in range(LEVEL + 1):
+    nodes, ijk = np.zeros(1, np.int64), np.zeros((1, 3), np.int64)
+    full = np.zeros((0, 3), np.int64)  # blocks of the leaves found so far, at ijk's resolution
+    depth = 0  # ijk's resolution: 2**depth per side, at most 2**level (deeper nodes keep their voxel)
+    while len(nodes):
         code = node[nodes]
-        if depth == LEVEL:  # a subtree below the grid's depth marks its voxel whole
-            full = np.concatenate([full, ijk[code != -1]])
-            break
-        full = np.concatenate([full, ijk[code <= -2]])
+        leaf = np.nonzero(code <= -2)[0]
+        full = np.concatenate([full, ijk[leaf[holds[-2 - code[leaf]]]]])
         inner = code >= 0
         nodes = (code[inner][:, None] + np.arange(8)).ravel()
-        ijk = (ijk[inner][:, None] * 2 + _OCTANTS).reshape(-1, 3)
-        full = (full[:, None] * 2 + _OCTANTS).reshape(-1, 3)
+        if depth < level:
+            ijk = (ijk[inner][:, None] * 2 + OCTANTS).reshape(-1, 3)
+            full = (full[:, None] * 2 + OCTANTS).reshape(-1, 3)
+            depth += 1
+        else:
+            ijk = np.repeat(ijk[inner], 8, axis=0)
+    for _ in range(depth, level):  # leaves all shallower than the grid: their blocks, at its depth
+        full = (full[:, None] * 2 + OCTANTS).reshape(-1, 3)
+    grid = np.zeros((2 ** level,) * 3, bool)
     grid[full[:, 0], full[:, 1], full[:, 2]] = True
     return grid
 

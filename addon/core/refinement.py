@@ -21,8 +21,9 @@ from . import cacheschema as schema
 from .cacheschema import Int
 from .derived import Derived, key_of
 from .projection import IMAGES, image_keys
-from .reach import RESOLUTION, Reach
+from .reach import RESOLUTION, Reach, occupied
 from .spacing import CORNERS as SPACING_CORNERS
+from .spacing import LEVEL as SPACING_LEVEL
 from .spacing import RESOLUTION as SPACING_RESOLUTION
 from .spacing import SAFETY, VARIATION, Spacing
 from .subdivision import BOUNDARY_PIXELS, EDGE_PIXELS, MAX_SLOTS, ReflectedMesh, chunked, map_views, subdivide
@@ -37,7 +38,7 @@ MAX_EDGE_SHARE = 1 / 48
 MANY_LAYERS = 8
 # What an item's key covers besides its inputs: change it when refinement changes its answer.
 _RECIPE = ("refined", 1, MIN_EDGE_SHARE, MAX_EDGE_SHARE, MANY_LAYERS, MAX_SLOTS, IMAGES, EDGE_PIXELS, BOUNDARY_PIXELS)
-_SPACING_RECIPE = (1, SPACING_RESOLUTION, SAFETY, VARIATION, MANY_LAYERS, IMAGES)
+_SPACING_RECIPE = (2, SPACING_RESOLUTION, SAFETY, VARIATION, RESOLUTION, MANY_LAYERS, MAX_SLOTS, IMAGES)
 _META = {"triangles": Int(), "culled": Int()}
 
 
@@ -68,14 +69,18 @@ def refine(cache, mesh: ReflectedMesh, owner: np.ndarray | None = None, least=No
     return fine
 
 
-def _views(cache):
-    """subdivide's views: points projected at the probes, the grid's middle and its corners."""
+def _probes(cache) -> list[int]:
+    """The locations refinement judges from: the grid's middle and its corners."""
     g = cache.grid
     n = np.asarray(g.shape) - 1
-    layers = cache.layers
-    keys = image_keys(layers)
-    corners = [(0, 0, 0), (1, 1, 1)] if len(layers) > MANY_LAYERS else list(np.ndindex(2, 2, 2))
-    probes = sorted({int(g.index(n // 2))} | {int(g.index(n * np.array(c))) for c in corners})
+    corners = [(0, 0, 0), (1, 1, 1)] if len(cache.layers) > MANY_LAYERS else list(np.ndindex(2, 2, 2))
+    return sorted({int(g.index(n // 2))} | {int(g.index(n * np.array(c))) for c in corners})
+
+
+def _views(cache):
+    """subdivide's views: points projected at the probes."""
+    keys = image_keys(cache.layers)
+    probes = _probes(cache)
 
     def views(points, attrs):
         # A midpoint's owner is its edge's: both ends on one reflector, or -1 with -1.
@@ -93,30 +98,28 @@ class Refinements:
         self.store = Derived(cache.folder)
         self._reach: Reach | None = None
         self._spacing: Spacing | None = None
-        self._lock = threading.Lock()  # objects are refined in parallel; the reach grid is made once
+        # Objects are refined in parallel; each grid is made once (spacing's lock, then reach's).
+        self._reach_lock, self._spacing_lock = threading.Lock(), threading.Lock()
 
     @property
     def reach(self) -> Reach:
         """The cache's reach grid: kept beside it, else made from every location's octree."""
-        with self._lock:
-            return self._reach_unlocked()
-
-    def _reach_unlocked(self) -> Reach:
-        if self._reach is None:
-            key = key_of("reach", RESOLUTION, self.cache.inputs_hash)
-            kept = self.store.load("reach", key, schema.REACH, {"R": RESOLUTION})
-            if kept is not None:
-                self._reach = Reach(*self.cache.box, kept[0]["voxels"].astype(bool))
-            else:
-                octrees = (self.cache.location(i).octree for i in range(self.cache.grid.count))
-                self._reach = Reach.of(self.cache.box, octrees)
-                self.store.save("reach", key, {"voxels": self._reach.voxels.astype(np.uint8)})
-        return self._reach
+        with self._reach_lock:
+            if self._reach is None:
+                key = key_of("reach", RESOLUTION, self.cache.inputs_hash)
+                kept = self.store.load("reach", key, schema.REACH, {"R": RESOLUTION})
+                if kept is not None:
+                    self._reach = Reach(*self.cache.box, kept[0]["voxels"].astype(bool))
+                else:
+                    octrees = (self.cache.location(i).octree for i in range(self.cache.grid.count))
+                    self._reach = Reach.of(self.cache.box, octrees)
+                    self.store.save("reach", key, {"voxels": self._reach.voxels.astype(np.uint8)})
+            return self._reach
 
     @property
     def spacing(self) -> Spacing:
         """The cache's ray spacing bound: kept beside it, else projected at the probes once."""
-        with self._lock:
+        with self._spacing_lock:
             if self._spacing is None:
                 key = key_of("spacing", *_SPACING_RECIPE, self.cache.inputs_hash)
                 kept = self.store.load("spacing", key, schema.SPACING, {"S": SPACING_RESOLUTION})
@@ -124,10 +127,28 @@ class Refinements:
                     self._spacing = Spacing(*self.cache.box, kept[0]["least"])
                 else:
                     views = _views(self.cache)
-                    self._spacing = Spacing.of(self._reach_unlocked(), lambda points: chunked(views)(
-                        points, {"owner": np.full((len(points), 1), -1.0)}))
+                    self._spacing = Spacing.of(self.reach, lambda points: chunked(views)(
+                        points, {"owner": np.full((len(points), 1), -1.0)}), self._passing())
                     self.store.save("spacing", key, {"least": self._spacing.least})
             return self._spacing
+
+    def _passing(self) -> np.ndarray:
+        """Spacing.of's ``passing``: per probe and layer (in the cache's layer order), the
+        voxels its octree has that layer's seeds in."""
+        layers = self.cache.layers
+        out = np.zeros((len(_probes(self.cache)) * len(layers),) + (SPACING_RESOLUTION,) * 3, bool)
+        for k, probe in enumerate(_probes(self.cache)):
+            location = self.cache.location(probe)
+            for l, layer in enumerate(location.rays.layers):
+                out[k * len(layers) + layers.index(tuple(layer))] = occupied(location.octree, SPACING_LEVEL, l)
+        return out
+
+    def refine(self, mesh: ReflectedMesh, owner: np.ndarray | None = None) -> ReflectedMesh:
+        """refine() of one object, not kept, with the spacing bound where it pays off: on an
+        object (not a mirror's own triangles) with more points than the bound's lattice, whose
+        projection costs about as much once per cache."""
+        least = self.spacing.at if owner is None and len(mesh.positions) > SPACING_CORNERS else None
+        return refine(self.cache, mesh, owner, least)
 
     def get(self, mesh: ReflectedMesh | Callable[[], ReflectedMesh], groups: int, owner: np.ndarray | None = None,
             source: str | None = None, cull: bool = True) -> Refined:
@@ -153,10 +174,7 @@ class Refinements:
             shown = np.ones(len(mesh.triangles), bool)
         else:
             shown = self.reach.shown(mesh.positions, mesh.triangles)
-        # Projecting the spacing bound's lattice pays off on objects with more points than it.
-        least = self.spacing.at if owner is None and (
-            self._spacing is not None or len(mesh.positions) > SPACING_CORNERS) else None
-        fine = refine(self.cache, _subset(mesh, shown), owner, least)
+        fine = self.refine(_subset(mesh, shown), owner)
         # As kept: normals and UVs are only drawn (float32), positions are projected.
         fine = ReflectedMesh(np.asarray(fine.positions, np.float64), fine.triangles,
                              {k: np.asarray(fine.attributes[k], np.float32) for k in ("normal", "uv")}, fine.labels)

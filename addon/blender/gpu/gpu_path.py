@@ -143,13 +143,17 @@ class GpuScene:
         self.moving.pop(name, None)
 
     def pending(self) -> bool:
-        """Whether a cell a viewport waits for is being prepared in the background."""
+        """Whether a cell a viewport waits for is being prepared in the background (a
+        preparation that failed raises here, in the draw that polls)."""
+        for f in [f for f in self._preparing.values() if f.done()]:
+            f.result()
         self._preparing = {k: f for k, f in self._preparing.items() if not f.done()}
         return bool(self._preparing)
 
     def ready(self, cell) -> bool:
-        """Whether the cell can be drawn without waiting: in use, or its corners' data at hand."""
-        return cell.cell in self._cells or self.locations.has(cell.corners)
+        """Whether the cell can be drawn without waiting: in use, or its corners' data (and
+        their location files, which GpuCell reads too) at hand."""
+        return cell.cell in self._cells or (self.locations.has(cell.corners) and self.cache.has(cell.corners))
 
     def prepare(self, cell):
         """Make the cell's corners' data in the background (once per cell)."""
@@ -166,8 +170,9 @@ class GpuScene:
         return ready
 
     def close(self):
-        if self.prefetched is not None:
-            self.prefetched.cancel()  # the neighbours' data, if not started yet
+        for f in [self.prefetched, *self._preparing.values()]:
+            if f is not None:
+                f.cancel()  # the neighbours' or a cell's data, if not started yet
 
     def morph(self, gpu_cell: GpuCell, cell, eye, meshes) -> list[DrawItem]:
         """Dispatch the morph of every (mesh, matrix) for each (layer, image) and return what to draw."""
