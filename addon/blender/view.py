@@ -119,6 +119,14 @@ class ReflectionView:
                            for k, c in enumerate(pieces)]
         self.levels = cache.settings.bounces
         self._pool = ThreadPoolExecutor(max_workers=os.cpu_count() or 1, thread_name_prefix="reflmorph-refine")
+        try:
+            self._prepare(context, depsgraph, pieces, path, wait)
+        except BaseException:  # a failed start leaves no refinement running
+            self._pool.shutdown(wait=False, cancel_futures=True)
+            raise
+
+    def _prepare(self, context, depsgraph, pieces, path: str, wait: bool):
+        """__init__'s geometry: portals and objects refined on the pool, the draw path made."""
         # The reflectors themselves, as seen in reflections: portals onto the next bounce, chart by
         # chart; refined on the pool beside the objects, and always waited for (drawn from the start).
         portals = Geometry(_portals(pieces), [Surface(portal=int(k)) for k in charts.portal_ids(pieces)])
@@ -132,7 +140,8 @@ class ReflectionView:
         diffuse = scn.diffuse_objects(context)
         self.moving_geometry = {ob.name: self._moving(ob, depsgraph, kept=True) for ob in diffuse
                                 if ob.reflmorph.dynamic}
-        for ob in _nearest_first([ob for ob in diffuse if not ob.reflmorph.dynamic], depsgraph, self.cache.reflector_box):
+        for ob in _nearest_first([ob for ob in diffuse if not ob.reflmorph.dynamic], depsgraph,
+                                 self.cache.reflector_box):
             self._refining[ob.name] = self._refine(ob, depsgraph)
         self.static[PORTALS] = Geometry(refining_portals.result().mesh, portals.surfaces)
         if wait:

@@ -3,7 +3,9 @@ rays' spacing at any point of the voxel, in any view of the refinement's probes,
 refinement (subdivision.py) need not project the ends of an edge shorter than BOUNDARY_PIXELS
 of it: such an edge is split by no test (it spans under 1.5 rays, so it is neither long in a
 view nor across the edge of one, and where its ends are far apart in a map it is a fold).
-A fine mesh (a scanned or sculpted floor) then costs a projection only where rays crowd.
+A fine mesh (a scanned or sculpted floor) then costs a projection only where rays crowd. The
+answer is refinement's without the bound (up to a projection's start, which may come from
+another point of the same batch: projection.py), where the bound holds.
 
 The bound is sampled, not proved: SAFETY times the least spacing seen at the voxel's 8 corners
 over every probe view; 0 (unknown: its points are projected) where the corners disagree on
