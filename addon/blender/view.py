@@ -121,8 +121,8 @@ class ReflectionView:
         self._pool = ThreadPoolExecutor(max_workers=os.cpu_count() or 1, thread_name_prefix="reflmorph-refine")
         try:
             self._prepare(context, depsgraph, pieces, path, wait)
-        except BaseException:  # a failed start leaves no refinement running
-            self._pool.shutdown(wait=False, cancel_futures=True)
+        except BaseException:  # a failed start (a damaged cache file) leaves no refinement running
+            self._pool.shutdown(wait=True, cancel_futures=True)
             raise
 
     def _prepare(self, context, depsgraph, pieces, path: str, wait: bool):
