@@ -77,17 +77,21 @@ class RawMesh:
         return key_of("raw mesh", 2, self.positions, self.triangles, self.corners, self.loop_normals, uv,
                       self.material, np.asarray(self.matrix, np.float64))
 
-    def data(self, world: bool = True) -> MeshData:
-        """The triangles with per-corner normals and UVs, in world space (``world``) or the object's."""
-        p = self.positions.astype(np.float64)
-        n = self.loop_normals[self.corners].astype(np.float64)
-        uvs = None if self.loop_uvs is None else self.loop_uvs[self.corners]
+    def placed(self, world: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """(positions, loop normals) as float64, in world space (``world``) or the object's."""
+        p, n = self.positions.astype(np.float64), self.loop_normals.astype(np.float64)
         if world:
             m = self.matrix
             p = p @ m[:3, :3].T + m[:3, 3]
             n = n @ np.linalg.inv(m[:3, :3])  # normals transform by the inverse transpose
-            n /= np.maximum(np.linalg.norm(n, axis=2, keepdims=True), 1e-30)
-        return MeshData(p, self.triangles, self.corners, n, uvs, self.material)
+            n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-30)
+        return p, n
+
+    def data(self, world: bool = True) -> MeshData:
+        """The triangles with per-corner normals and UVs, in world space (``world``) or the object's."""
+        p, n = self.placed(world)
+        uvs = None if self.loop_uvs is None else self.loop_uvs[self.corners]
+        return MeshData(p, self.triangles, self.corners, n[self.corners], uvs, self.material)
 
 
 def read_mesh(ob, depsgraph) -> RawMesh:
@@ -330,12 +334,7 @@ def diffuse_mesh(raws: list[RawMesh], world: bool = True) -> ReflectedMesh:
     for raw in raws:
         if len(raw.triangles) == 0:
             continue
-        p, n = raw.positions.astype(np.float64), raw.loop_normals.astype(np.float64)
-        if world:
-            m = raw.matrix
-            p = p @ m[:3, :3].T + m[:3, 3]
-            n = n @ np.linalg.inv(m[:3, :3])  # normals transform by the inverse transpose
-            n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-30)
+        p, n = raw.placed(world)
         uv = raw.loop_uvs if raw.loop_uvs is not None else np.zeros((len(n), 2))
         slots, label = np.unique(raw.material, return_inverse=True)
         # Per loop: its vertex and its triangles' group (a loop is a corner of one face).

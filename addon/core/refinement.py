@@ -135,9 +135,9 @@ class Refinements:
     def _passing(self) -> np.ndarray:
         """Spacing.of's ``passing``: per probe and layer (in the cache's layer order), the
         voxels its octree has that layer's seeds in."""
-        layers = self.cache.layers
-        out = np.zeros((len(_probes(self.cache)) * len(layers),) + (SPACING_RESOLUTION,) * 3, bool)
-        for k, probe in enumerate(_probes(self.cache)):
+        layers, probes = self.cache.layers, _probes(self.cache)
+        out = np.zeros((len(probes) * len(layers),) + (SPACING_RESOLUTION,) * 3, bool)
+        for k, probe in enumerate(probes):
             location = self.cache.location(probe)
             for l, layer in enumerate(location.rays.layers):
                 out[k * len(layers) + layers.index(tuple(layer))] = occupied(location.octree, SPACING_LEVEL, l)
