@@ -62,3 +62,16 @@ def test_octree_round_trip(sphere_scene):
     again = RayOctree.from_arrays(octree.to_arrays())
     P = sphere_scene.points(2000)
     assert np.array_equal(again.locate(P), octree.locate(P))
+
+
+def test_each_leaf_box_holds_the_points_located_in_that_leaf(sphere_scene):
+    _, octree = _location(sphere_scene, [5.0, 0.3, 0.8])
+    lo, size = octree.leaf_boxes()
+    points = np.random.default_rng(0).uniform(*sphere_scene.box, (20000, 3))
+    leaf = octree.locate(points)
+    has = leaf >= 0
+    assert has.mean() > 0.1
+    inside = (points[has] >= lo[leaf[has]] - 1e-9) & (points[has] <= lo[leaf[has]] + size[leaf[has]] + 1e-9)
+    assert inside.all()
+    # A leaf's centre is located in that leaf.
+    assert np.array_equal(octree.locate(lo + size / 2), np.arange(len(lo)))

@@ -10,8 +10,8 @@ from addon.core import BuildSettings, Grid, build_cache, cachefile
 from addon.core.primitives import quad
 from addon.core.derived import FOLDER
 from addon.core.reach import RESOLUTION, Reach, occupied
-from addon.core.refinement import Refinements, refine
-from addon.core.subdivision import ReflectedMesh
+from addon.core.refinement import Refinements, _views, refine
+from addon.core.subdivision import ReflectedMesh, chunked
 
 
 def _triangles(lo, hi, n, size, seed=0):
@@ -158,6 +158,23 @@ def bowl_cache(tmp_path_factory):
                        tmp_path_factory.mktemp("c") / "bowl.reflmorph", box=box)
 
 
+@pytest.mark.parametrize("mirror", ["sphere", "bowl"])
+def test_the_spacing_bound_is_below_every_footprint_the_probes_see(sphere_cache, bowl_cache, mirror):
+    """At points all over the box, the bound is at most the least footprint (ray spacing) any
+    probe's view shows the point with, and on the sphere it is no trivial bound: within 4x of
+    it for most points seen."""
+    cache = sphere_cache if mirror == "sphere" else bowl_cache
+    lo, hi = cache.box
+    points = np.random.default_rng(4).uniform(lo, hi, (6000, 3))
+    view, _, spacing = chunked(_views(cache))(points, {"owner": np.full((len(points), 1), -1.0)})
+    seen = (view >= 0).any(axis=1)
+    footprint = np.where(view >= 0, spacing, np.inf).min(axis=1)[seen]
+    bound = Refinements(cache).spacing.at(points)[seen]
+    assert seen.sum() > 1000 and (bound <= footprint).all(), (bound / footprint).max()
+    if mirror == "sphere":
+        assert np.median(bound / footprint) > 0.25, np.median(bound / footprint)
+
+
 def _fine_floor(z, half, n):
     """An n x n vertex grid at height z: a scanned floor, already finer than the rays."""
     g = np.linspace(-half, half, n)
@@ -168,11 +185,12 @@ def _fine_floor(z, half, n):
     return ReflectedMesh(P, T, {"normal": np.tile([0.0, 0.0, 1.0], (len(P), 1)), "uv": P[:, :2].copy()})
 
 
-@pytest.mark.parametrize("mirror, most", [("sphere", 0.9), ("bowl", 1.0)])
+@pytest.mark.parametrize("mirror, most", [("sphere", 0.7), ("bowl", 1.0)])
 def test_the_spacing_bound_changes_no_refinement(sphere_cache, bowl_cache, mirror, most, monkeypatch):
     """Refining with the bound on the rays' spacing gives the very triangles refining without
-    it does. Below the sphere a fine floor's points are partly never projected; in the bowl
-    (charts, folds) every voxel the floor crosses is unknown, so there the bound spares nothing."""
+    it does. Below the sphere 40% of a fine floor's points are never projected; in the bowl
+    (charts, folds) the caustics' crossing rays pass every voxel the floor crosses, so there the
+    bound spares nothing."""
     cache, floors = (sphere_cache, [(-2.5, 2.5, 181)]) if mirror == "sphere" else (bowl_cache, [(-0.8, 1.4, 121)])
     spacing = Refinements(cache).spacing
     assert np.array_equal(Refinements(cache).spacing.least, spacing.least)  # a new session: kept

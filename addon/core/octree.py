@@ -164,6 +164,22 @@ class RayOctree:
         pos = np.arange(int(count.sum())) - np.repeat(first, count) + np.repeat(start, count)
         return owner, self.entries[pos].astype(np.int64)
 
+    def leaf_boxes(self) -> tuple[np.ndarray, np.ndarray]:
+        """(leaves, 3) lower corner and size of each leaf's box, by leaf number."""
+        leaves = (len(self.offsets) - 1) // self.n_layers
+        lo_out, size_out = np.zeros((leaves, 3)), np.zeros((leaves, 3))
+        node = self.node.astype(np.int64)
+        nodes, lo, size = np.zeros(1, np.int64), self.lo[None, :].astype(np.float64), self.hi - self.lo
+        while len(nodes):
+            code = node[nodes]
+            leaf = code <= -2
+            lo_out[-2 - code[leaf]], size_out[-2 - code[leaf]] = lo[leaf], size
+            inner = code >= 0
+            size = size / 2
+            nodes = (code[inner][:, None] + np.arange(8)).ravel()
+            lo = (lo[inner][:, None, :] + _OCTANTS[None, :, :] * size).reshape(-1, 3)
+        return lo_out, size_out
+
     # -- storage and stats ---------------------------------------------------------------------
 
     def to_arrays(self, prefix: str = "oct_") -> dict[str, np.ndarray]:

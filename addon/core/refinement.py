@@ -21,11 +21,9 @@ from . import cacheschema as schema
 from .cacheschema import Int
 from .derived import Derived, key_of
 from .projection import IMAGES, image_keys
-from .reach import RESOLUTION, Reach, occupied
-from .spacing import CORNERS as SPACING_CORNERS
-from .spacing import LEVEL as SPACING_LEVEL
+from .reach import RESOLUTION, Reach
 from .spacing import RESOLUTION as SPACING_RESOLUTION
-from .spacing import SAFETY, VARIATION, Spacing
+from .spacing import BIN_RATIO, FIRST_BIN, SAFETY, SPECIAL, Spacing
 from .subdivision import BOUNDARY_PIXELS, EDGE_PIXELS, MAX_SLOTS, ReflectedMesh, chunked, map_views, subdivide
 
 # Refinement stops at this share of the scene box diagonal: footprints vanish at caustics.
@@ -38,7 +36,10 @@ MAX_EDGE_SHARE = 1 / 48
 MANY_LAYERS = 8
 # What an item's key covers besides its inputs: change it when refinement changes its answer.
 _RECIPE = ("refined", 1, MIN_EDGE_SHARE, MAX_EDGE_SHARE, MANY_LAYERS, MAX_SLOTS, IMAGES, EDGE_PIXELS, BOUNDARY_PIXELS)
-_SPACING_RECIPE = (2, SPACING_RESOLUTION, SAFETY, VARIATION, RESOLUTION, MANY_LAYERS, MAX_SLOTS, IMAGES)
+_SPACING_RECIPE = (3, SPACING_RESOLUTION, SAFETY, FIRST_BIN, BIN_RATIO, SPECIAL, MANY_LAYERS)
+# Objects with more points than this are refined with the spacing bound (spacing.py): made once
+# per cache, it costs about what projecting this many points at the probes does.
+BOUNDED_POINTS = 50_000
 _META = {"triangles": Int(), "culled": Int()}
 
 
@@ -98,7 +99,7 @@ class Refinements:
         self.store = Derived(cache.folder)
         self._reach: Reach | None = None
         self._spacing: Spacing | None = None
-        # Objects are refined in parallel; each grid is made once (spacing's lock, then reach's).
+        # Objects are refined in parallel; each grid is made once.
         self._reach_lock, self._spacing_lock = threading.Lock(), threading.Lock()
 
     @property
@@ -118,7 +119,7 @@ class Refinements:
 
     @property
     def spacing(self) -> Spacing:
-        """The cache's ray spacing bound: kept beside it, else projected at the probes once."""
+        """The cache's ray spacing bound: kept beside it, else made from the probes' rays once."""
         with self._spacing_lock:
             if self._spacing is None:
                 key = key_of("spacing", *_SPACING_RECIPE, self.cache.inputs_hash)
@@ -126,28 +127,15 @@ class Refinements:
                 if kept is not None:
                     self._spacing = Spacing(*self.cache.box, kept[0]["least"])
                 else:
-                    views = _views(self.cache)
-                    self._spacing = Spacing.of(self.reach, lambda points: chunked(views)(
-                        points, {"owner": np.full((len(points), 1), -1.0)}), self._passing())
+                    probes = [self.cache.location(i) for i in _probes(self.cache)]
+                    self._spacing = Spacing.of(self.cache.box, probes, self.cache.settings.seed_stride)
                     self.store.save("spacing", key, {"least": self._spacing.least})
             return self._spacing
 
-    def _passing(self) -> np.ndarray:
-        """Spacing.of's ``passing``: per probe and layer (in the cache's layer order), the
-        voxels its octree has that layer's seeds in."""
-        layers, probes = self.cache.layers, _probes(self.cache)
-        out = np.zeros((len(probes) * len(layers),) + (SPACING_RESOLUTION,) * 3, bool)
-        for k, probe in enumerate(probes):
-            location = self.cache.location(probe)
-            for l, layer in enumerate(location.rays.layers):
-                out[k * len(layers) + layers.index(tuple(layer))] = occupied(location.octree, SPACING_LEVEL, l)
-        return out
-
     def refine(self, mesh: ReflectedMesh, owner: np.ndarray | None = None) -> ReflectedMesh:
         """refine() of one object, not kept, with the spacing bound where it pays off: on an
-        object (not a mirror's own triangles) with more points than the bound's lattice, whose
-        projection costs about as much once per cache."""
-        least = self.spacing.at if owner is None and len(mesh.positions) > SPACING_CORNERS else None
+        object (not a mirror's own triangles) with more than BOUNDED_POINTS points."""
+        least = self.spacing.at if owner is None and len(mesh.positions) > BOUNDED_POINTS else None
         return refine(self.cache, mesh, owner, least)
 
     def get(self, mesh: ReflectedMesh | Callable[[], ReflectedMesh], groups: int, owner: np.ndarray | None = None,

@@ -32,14 +32,22 @@ class Workers:
     def split(self, fn, items: np.ndarray) -> list:
         """``fn`` of slices of ``items``, in threads when there are many: the list of results
         (one result, of all items, when there are few)."""
-        workers = min(os.cpu_count() or 1, _MAX_WORKERS)
+        workers = _workers()
         if len(items) < PARALLEL_MIN or workers == 1:
             return [fn(items)]
+        return list(self._threads().map(fn, np.array_split(items, workers)))
+
+    def each(self, fn, items) -> list:
+        """``fn`` of each of a few big ``items`` (each a task of its own), in threads."""
+        if _workers() == 1 or len(items) < 2:
+            return [fn(item) for item in items]
+        return list(self._threads().map(fn, items))
+
+    def _threads(self) -> ThreadPoolExecutor:
         with self._lock:
             if self._pool is None:
-                self._pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="reflmorph")
-            pool = self._pool
-        return list(pool.map(fn, np.array_split(items, workers)))
+                self._pool = ThreadPoolExecutor(max_workers=_workers(), thread_name_prefix="reflmorph")
+            return self._pool
 
     def close(self):
         """Cancel what is queued, let what runs finish, and end the threads."""
@@ -48,6 +56,10 @@ class Workers:
         for pool in pools:
             if pool is not None:
                 pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _workers() -> int:
+    return min(os.cpu_count() or 1, _MAX_WORKERS)
 
 
 WORKERS = Workers()
