@@ -74,16 +74,17 @@ def subdivide(mesh: ReflectedMesh, views, max_edge: float, min_edge: float = 0.0
         # An edge between old vertices was judged short before, and still is: only the
         # triangles with a new vertex can split (each edge's verdict is its own).
         active = np.nonzero((T >= first_new).any(axis=1))[0]
-        start, end = T[active], T[active][:, [1, 2, 0]]  # edges v0v1, v1v2, v2v0
-        uniq, inv = np.unique(np.minimum(start, end) * len(P) + np.maximum(start, end), return_inverse=True)
+        start, end = T[active].ravel(), T[active][:, [1, 2, 0]].ravel()  # edges v0v1, v1v2, v2v0
+        lo_end, hi_end = np.minimum(start, end), np.maximum(start, end)
         del start, end
-        a, b = uniq // len(P), uniq % len(P)
-        long = np.zeros(len(uniq), bool)
-        judged = np.nonzero(b >= first_new)[0]  # b is the larger index
-        ja, jb = a[judged], b[judged]
-        length = np.linalg.norm(P[ja] - P[jb], axis=1)
-        ask = np.nonzero(length > np.minimum(max_edge, BOUNDARY_PIXELS * np.minimum(bound[ja], bound[jb])))[0]
-        ja, jb, length = ja[ask], jb[ask], length[ask]
+        # Only edges that reach a new vertex and that the bound does not clear are judged (an
+        # edge's two halves agree): the others are not even made unique.
+        half = np.nonzero(hi_end >= first_new)[0]
+        length = np.linalg.norm(P[lo_end[half]] - P[hi_end[half]], axis=1)
+        keep = length > np.minimum(max_edge, BOUNDARY_PIXELS * np.minimum(bound[lo_end[half]], bound[hi_end[half]]))
+        half, length = half[keep], length[keep]
+        uniq, first, inv = np.unique(lo_end[half] * len(P) + hi_end[half], return_index=True, return_inverse=True)
+        ja, jb, length = uniq // len(P), uniq % len(P), length[first]
         need = np.unique(np.concatenate([ja, jb]))
         need = need[~known[need]]
         if len(need):
@@ -93,13 +94,13 @@ def subdivide(mesh: ReflectedMesh, views, max_edge: float, min_edge: float = 0.0
             seen = _slots(seen, width)
             view[need], pixel[need], spacing[need] = seen
             known[need] = True
-        long[judged[ask]] = _verdicts((view, pixel, spacing), ja, jb, length, max_edge) & (length > min_edge)
+        long = _verdicts((view, pixel, spacing), ja, jb, length, max_edge) & (length > min_edge)
         if not long.any():
             break
         first_new = len(P)
-        mid = np.full(len(uniq), -1, np.int64)
-        mid[long] = len(P) + np.arange(int(long.sum()))
-        ea, eb = a[long], b[long]
+        mid = np.full(len(lo_end), -1, np.int64)
+        mid[half] = np.where(long, len(P) + np.cumsum(long) - 1, -1)[inv]
+        ea, eb = ja[long], jb[long]
         new = (P[ea] + P[eb]) / 2
         new_attrs = {k: (v[ea] + v[eb]) / 2 for k, v in attrs.items()}
         P = np.concatenate([P, new])
@@ -108,7 +109,7 @@ def subdivide(mesh: ReflectedMesh, views, max_edge: float, min_edge: float = 0.0
         known = np.concatenate([known, np.zeros(len(new), bool)])
         blank = _slots(_none(len(new)), view.shape[1])
         view, pixel, spacing = (np.concatenate(x) for x in zip((view, pixel, spacing), blank))
-        split, parent = _split(T[active], mid[inv].reshape(-1, 3))
+        split, parent = _split(T[active], mid.reshape(-1, 3))
         still = np.ones(len(T), bool)
         still[active] = False
         T = np.concatenate([T[still], split])
