@@ -14,7 +14,7 @@ import numpy as np
 
 from ..core import charts
 from ..core.mesh import vertex_normals
-from ..core.refinement import Refined, Refinements
+from ..core.refinement import BOUNDED_POINTS, Refined, Refinements
 from ..core.subdivision import ReflectedMesh
 from . import scene as scn
 from .gpu import envmap, shaders
@@ -138,10 +138,13 @@ class ReflectionView:
         self._refining: dict[str, Future] = {}
         self._edited: dict[str, _Edited] = {}
         diffuse = scn.diffuse_objects(context)
+        statics = [ob for ob in diffuse if not ob.reflmorph.dynamic]
+        if statics:  # the cache's grids, made beside the meshes' reading rather than after it
+            self._pool.submit(self.refinements.prepare, any(
+                len(getattr(ob.data, "vertices", ())) > BOUNDED_POINTS for ob in statics))
         self.moving_geometry = {ob.name: self._moving(ob, depsgraph, kept=True) for ob in diffuse
                                 if ob.reflmorph.dynamic}
-        for ob in _nearest_first([ob for ob in diffuse if not ob.reflmorph.dynamic], depsgraph,
-                                 self.cache.reflector_box):
+        for ob in _nearest_first(statics, depsgraph, self.cache.reflector_box):
             self._refining[ob.name] = self._refine(ob, depsgraph)
         self.static[PORTALS] = Geometry(refining_portals.result().mesh, portals.surfaces)
         if wait:

@@ -132,6 +132,13 @@ class Refinements:
                     self.store.save("spacing", key, {"least": self._spacing.least})
             return self._spacing
 
+    def prepare(self, spacing: bool):
+        """Make (or read) the cache's grids before the objects ask for them: the reach grid,
+        and the spacing bound when ``spacing``."""
+        self.reach  # made or read, then kept
+        if spacing:
+            self.spacing
+
     def refine(self, mesh: ReflectedMesh, owner: np.ndarray | None = None) -> ReflectedMesh:
         """refine() of one object, not kept, with the spacing bound where it pays off: on an
         object (not a mirror's own triangles) with more than BOUNDED_POINTS points."""
