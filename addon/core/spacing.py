@@ -145,8 +145,9 @@ def _seeded(out, lo, hi, projector, per_cell, edges, half: int):
     table = projector.seed_table.astype(np.float64)  # S.xyz, length, R.xyz per seed
     t0, t1 = _window_t(table[0:3, seed].T, table[4:7, seed].T, rho0[seed], rho1[seed], box_lo[at], box_hi[at])
     # The bins the t range meets (the first, behind the rays' starts, where it reaches t = 0).
-    first_bin = np.searchsorted(edges, t0, "left") - 1
-    last_bin = np.searchsorted(edges, t1, "right") - 1
+    bins = len(edges) - 1
+    first_bin = np.clip(np.searchsorted(edges, t0, "left") - 1, 0, bins - 1)
+    last_bin = np.clip(np.searchsorted(edges, t1, "right") - 1, 0, bins - 1)
     value = np.where(t1 >= t0, _range_min(per_seed, seed, first_bin, last_bin), np.inf)
     voxel = ijk[at]
     np.minimum.at(out, (voxel[:, 0], voxel[:, 1], voxel[:, 2]), np.sqrt(np.maximum(value, 0.0)))
@@ -159,7 +160,6 @@ def _range_min(values, row, first, last):
     while 2 ** len(tables) <= values.shape[1]:
         prev, h = tables[-1], 2 ** (len(tables) - 1)
         tables.append(np.minimum(prev[:, :-h], prev[:, h:]))
-    first = np.maximum(first, 0)
     last = np.maximum(last, first)
     level = np.floor(np.log2(last - first + 1)).astype(np.int64)
     out = np.full(len(row), np.inf)
