@@ -135,7 +135,9 @@ def _one_size(n: int, dynamic: bool, folder: Path):
     from addon.core import load_cache
 
     bpy = _scene(bpy, folder, n, dynamic)
+    t = time.perf_counter()
     assert bpy.ops.reflmorph.build_cache() == {"FINISHED"}
+    build = time.perf_counter() - t
     t = time.perf_counter()
     cache = load_cache(scn.cache_path())
     for i in range(cache.grid.count):
@@ -143,7 +145,7 @@ def _one_size(n: int, dynamic: bool, folder: Path):
     load = (time.perf_counter() - t) / cache.grid.count
     eyes = [np.array([4.7 + 0.02 * k, 0.0, 0.4]) for k in range(5)]  # dollying through one cell towards the next
     other = np.array([5.3, 0.0, 0.4])  # the neighbouring cell
-    out = {"load": load}
+    out = {"load": load, "build": build}
     # Cold: nothing kept beside the cache yet (the refinement made and kept); every view after
     # this one is warm. Peak memory: the process's resident size above what it held before.
     with _PeakMemory() as peak:
@@ -291,6 +293,7 @@ def run():
                         row(f"{path} path: moving the floor, first update (static -> moving)", p["edit"] * 1000, "ms")
                         row(f"{path} path: moving the floor, each later update", p["drag"] * 1000, "ms")
                         row(f"{path} path: frame while the floor is dragged (morphed per frame)", p["dragged"] * 1000, "ms")
+                row("building the cache, its reach and ray spacing grids included", r["build"], "s")
                 row("turning Live Reflections on, cold (refinements made and kept)", r["cold"], "s")
                 row("turning Live Reflections on, warm (CPU path, refinements kept)", r["CPU"]["setup"], "s")
                 row("peak resident memory of the cold setup, above what the process held", r["peak"] / 2 ** 20, "MB")

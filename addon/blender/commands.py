@@ -15,8 +15,10 @@ from pathlib import Path
 import bpy
 
 from ..core import BuildSettings, Grid, InputError, load_cache
+from ..core.refinement import Refinements
 from . import register_standalone
 from . import scene as scn
+from .jobs import GRIDS
 from .notice import outside_text
 
 # A .blend starts with "BLENDER", or is gzip- or zstd-compressed.
@@ -114,6 +116,8 @@ def build(context, args, progress=None) -> str:
                         notice=lambda text: print(f"\n{text}", file=sys.stderr))
     if cache is None:
         return f"shard {args.shard[0]}/{args.shard[1]} built in {path}; run 'merge' once every shard is done"
+    print(GRIDS)
+    Refinements(cache).prepare(spacing=True)
     st = cache.stats
     return f"cache ready: {n} locations, {st['bytes_per_location'] * n / 1e6:.1f} MB in {path}"
 

@@ -8,6 +8,11 @@ import threading
 import time
 
 from ..core import BuildCancelled, build_cache
+from ..core.refinement import Refinements
+
+# The cache's grids (what rays reach, how far apart they are) are part of its preprocess: made
+# by the build, so that the first start of Live Reflections with a big scene need not.
+GRIDS = "making the cache's reach and ray spacing grids"
 
 
 class BuildJob:
@@ -18,7 +23,7 @@ class BuildJob:
         self.cancel = threading.Event()
         self.done = self.total = 0
         self.eta = math.nan
-        self.waiting = ""  # while another build of the same cache holds the folder
+        self.stage = ""  # said instead of the count: waiting for another build, making the grids
         self.cache = None
         self.error: Exception | None = None
         self.cancelled = False
@@ -31,16 +36,18 @@ class BuildJob:
         return self
 
     def _progress(self, done, total, eta):
-        self.done, self.total, self.eta, self.waiting = done, total, eta, ""
+        self.done, self.total, self.eta, self.stage = done, total, eta, ""
 
     def _notice(self, text):
-        self.waiting = text
+        self.stage = text
 
     def _run(self):
         i = self.inputs
         try:
             self.cache = build_cache(i.reflectors, [], i.grid, i.settings, self.path, workers=self.workers,
                                      progress=self._progress, cancel=self.cancel, box=i.box, notice=self._notice)
+            self.stage = GRIDS
+            Refinements(self.cache).prepare(spacing=True)
         except BuildCancelled:
             self.cancelled = True
         except Exception as e:  # reported by the operator on the main thread

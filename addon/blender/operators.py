@@ -102,7 +102,7 @@ class REFLMORPH_OT_build_cache(bpy.types.Operator):
         s = context.scene.reflmorph
         s.progress = _job.fraction
         eta = "" if np.isnan(_job.eta) else f", {_job.eta:.0f} s left"
-        doing = _job.waiting or f"building: {_job.done}/{_job.total} locations{eta}"
+        doing = _job.stage or f"building: {_job.done}/{_job.total} locations{eta}"
         s.status = f"{doing} (Esc cancels)"
         context.window_manager.progress_update(int(1000 * _job.fraction))
         context.workspace.status_text_set(f"Reflection Morphing: {s.status}")

@@ -118,7 +118,7 @@ class ReflectionView:
         self.reflectors = [(k, ReflectionRenderer.reflector_batch(c.core.vertices, c.core.triangles, "id"))
                            for k, c in enumerate(pieces)]
         self.levels = cache.settings.bounces
-        self._pool = ThreadPoolExecutor(max_workers=os.cpu_count() or 1, thread_name_prefix="reflmorph-refine")
+        self._pool = ThreadPoolExecutor(max_workers=(os.cpu_count() or 1) + 1, thread_name_prefix="reflmorph-refine")
         try:
             self._prepare(context, depsgraph, pieces, path, wait)
         except BaseException:  # a failed start (a damaged cache file) leaves no refinement running
