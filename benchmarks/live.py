@@ -194,6 +194,8 @@ def _one_size(n: int, dynamic: bool, folder: Path):
                          drag=drag, dragged=dragged, cpu=cpu, total=total, change=change, own=own, uniforms=uniforms,
                          two_views=pairs["left", "right"], two_views_shared=pairs["both", "both"],
                          triangles=triangles, vertices=vertices)
+        view.close()
+    cache.wait_background()  # nothing of this size's work runs on into the next size's
     return out
 
 
