@@ -87,9 +87,11 @@ class Reach:
         w = np.clip(v, 0, RESOLUTION - 1)
         reached = inside & near[w[:, 0], w[:, 1], w[:, 2]]
         T = np.asarray(triangles)
-        corners = v[T]  # (m, 3, 3)
-        wide = (corners.max(axis=1) - corners.min(axis=1) > 1).any(axis=1)
-        return reached[T].any(axis=1) | wide
+        # Elementwise over the three corners: numpy's reductions along an axis of 3 are ~10x slower.
+        a, b, c = v[T[:, 0]], v[T[:, 1]], v[T[:, 2]]
+        span = np.maximum(np.maximum(a, b), c) - np.minimum(np.minimum(a, b), c)
+        wide = (span[:, 0] > 1) | (span[:, 1] > 1) | (span[:, 2] > 1)
+        return reached[T[:, 0]] | reached[T[:, 1]] | reached[T[:, 2]] | wide
 
 
 def dilated(voxels: np.ndarray) -> np.ndarray:
