@@ -15,7 +15,7 @@ from pathlib import Path
 import bpy
 
 from ..core import BuildSettings, Grid, InputError, load_cache
-from ..core.refinement import Refinements
+from ..core.refinement import make_grids
 from . import register_standalone
 from . import scene as scn
 from .jobs import GRIDS
@@ -117,7 +117,9 @@ def build(context, args, progress=None) -> str:
     if cache is None:
         return f"shard {args.shard[0]}/{args.shard[1]} built in {path}; run 'merge' once every shard is done"
     print(GRIDS)
-    Refinements(cache).prepare(spacing=True)
+    skipped = make_grids(path)
+    if skipped is not None:
+        print(skipped, file=sys.stderr)
     st = cache.stats
     return f"cache ready: {n} locations, {st['bytes_per_location'] * n / 1e6:.1f} MB in {path}"
 

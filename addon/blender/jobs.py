@@ -8,11 +8,11 @@ import threading
 import time
 
 from ..core import BuildCancelled, build_cache
-from ..core.refinement import Refinements
+from ..core.refinement import make_grids
 
 # The cache's grids (what rays reach, how far apart they are) are part of its preprocess: made
 # by the build, so that the first start of Live Reflections with a big scene need not.
-GRIDS = "making the cache's reach and ray spacing grids"
+GRIDS = "making the cache's reach and ray spacing grids..."
 
 
 class BuildJob:
@@ -27,6 +27,7 @@ class BuildJob:
         self.cache = None
         self.error: Exception | None = None
         self.cancelled = False
+        self.grids_skipped: str | None = None  # why the build did not make the cache's grids
         self.started = time.perf_counter()
         self.seconds = 0.0
         self._thread = threading.Thread(target=self._run, name="reflmorph-build", daemon=True)
@@ -47,7 +48,7 @@ class BuildJob:
             self.cache = build_cache(i.reflectors, [], i.grid, i.settings, self.path, workers=self.workers,
                                      progress=self._progress, cancel=self.cancel, box=i.box, notice=self._notice)
             self.stage = GRIDS
-            Refinements(self.cache).prepare(spacing=True)
+            self.grids_skipped = make_grids(self.path)
         except BuildCancelled:
             self.cancelled = True
         except Exception as e:  # reported by the operator on the main thread
@@ -71,4 +72,5 @@ class BuildJob:
             return ""
         st = self.cache.stats
         mb = st["bytes_per_location"] * self.cache.grid.count / 1e6
-        return f"cache built: {self.cache.grid.count} locations in {self.seconds:.1f} s, {mb:.1f} MB ({self.path})"
+        done = f"cache built: {self.cache.grid.count} locations in {self.seconds:.1f} s, {mb:.1f} MB ({self.path})"
+        return done if self.grids_skipped is None else f"{done}; {self.grids_skipped}"

@@ -139,9 +139,9 @@ class ReflectionView:
         self._edited: dict[str, _Edited] = {}
         diffuse = scn.diffuse_objects(context)
         statics = [ob for ob in diffuse if not ob.reflmorph.dynamic]
-        if statics:  # the cache's grids, made beside the meshes' reading rather than after it
-            self._pool.submit(self.refinements.prepare, any(
-                len(getattr(ob.data, "vertices", ())) > BOUNDED_POINTS for ob in statics))
+        # The cache's grids (made by the build, or else here), read beside the meshes' reading.
+        self._grids = self._pool.submit(self.refinements.prepare, any(
+            len(getattr(ob.data, "vertices", ())) > BOUNDED_POINTS for ob in statics)) if statics else None
         self.moving_geometry = {ob.name: self._moving(ob, depsgraph, kept=True) for ob in diffuse
                                 if ob.reflmorph.dynamic}
         for ob in _nearest_first(statics, depsgraph, self.cache.reflector_box):
@@ -187,8 +187,9 @@ class ReflectionView:
     def close(self):
         self.scene.close()
         self._viewports.clear()
-        for future in self._refining.values():
-            future.cancel()
+        for future in [*self._refining.values(), self._grids]:
+            if future is not None:
+                future.cancel()
         self._pool.shutdown(wait=False, cancel_futures=True)
 
     def envmap_mirrors(self) -> list:

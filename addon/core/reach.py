@@ -27,11 +27,9 @@ RESOLUTION = 2 ** LEVEL
 OCTANTS = np.array([[o & 1, (o >> 1) & 1, (o >> 2) & 1] for o in range(8)], np.int64)
 
 
-def occupied(octree, level: int = LEVEL, layer: int | None = None) -> np.ndarray:
-    """(R, R, R) bool, R = 2**level: the voxels some leaf of ``octree`` holding seeds (of its
-    ``layer``, if given) touches."""
-    counts = np.diff(octree.offsets.astype(np.int64)).reshape(-1, octree.n_layers)
-    holds = counts.sum(axis=1) > 0 if layer is None else counts[:, layer] > 0
+def occupied(octree, level: int = LEVEL) -> np.ndarray:
+    """(R, R, R) bool, R = 2**level: the voxels some leaf of ``octree`` holding seeds touches."""
+    holds = np.diff(octree.offsets.astype(np.int64)).reshape(-1, octree.n_layers).sum(axis=1) > 0
     node = octree.node.astype(np.int64)
     nodes, ijk = np.zeros(1, np.int64), np.zeros((1, 3), np.int64)
     full = np.zeros((0, 3), np.int64)  # blocks of the leaves found so far, at ijk's resolution

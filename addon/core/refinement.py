@@ -20,6 +20,7 @@ import numpy as np
 from . import cacheschema as schema
 from .cacheschema import Int
 from .derived import Derived, key_of
+from .errors import ReflMorphError
 from .projection import IMAGES, image_keys
 from .reach import RESOLUTION, Reach
 from .spacing import RESOLUTION as SPACING_RESOLUTION
@@ -36,7 +37,7 @@ MAX_EDGE_SHARE = 1 / 48
 MANY_LAYERS = 8
 # What an item's key covers besides its inputs: change it when refinement changes its answer.
 _RECIPE = ("refined", 1, MIN_EDGE_SHARE, MAX_EDGE_SHARE, MANY_LAYERS, MAX_SLOTS, IMAGES, EDGE_PIXELS, BOUNDARY_PIXELS)
-_SPACING_RECIPE = (3, SPACING_RESOLUTION, SAFETY, FIRST_BIN, BIN_RATIO, SPECIAL, MANY_LAYERS)
+_SPACING_RECIPE = (4, SPACING_RESOLUTION, SAFETY, FIRST_BIN, BIN_RATIO, SPECIAL, MANY_LAYERS)
 # Objects with more points than this are refined with the spacing bound (spacing.py): made once
 # per cache, it costs about what projecting this many points at the probes does.
 BOUNDED_POINTS = 50_000
@@ -135,9 +136,9 @@ class Refinements:
     def prepare(self, spacing: bool):
         """Make (or read) the cache's grids before the objects ask for them: the reach grid,
         and the spacing bound when ``spacing``."""
-        self.reach  # made or read, then kept
+        _ = self.reach  # made or read, then kept
         if spacing:
-            self.spacing
+            _ = self.spacing
 
     def refine(self, mesh: ReflectedMesh, owner: np.ndarray | None = None) -> ReflectedMesh:
         """refine() of one object, not kept, with the spacing bound where it pays off: on an
@@ -179,6 +180,19 @@ class Refinements:
             "triangles": np.asarray(fine.triangles, np.int32), "labels": np.asarray(fine.labels, np.int32)},
             {"triangles": len(mesh.triangles), "culled": culled})
         return Refined(fine, len(mesh.triangles), culled, False)
+
+
+def make_grids(path) -> str | None:
+    """Make a built cache's grids (reach and spacing), the last step of a build, on a cache
+    object of their own (the projectors they read are not kept): None, or why they were not
+    made (a one-line reason; the first start of Live Reflections makes them then)."""
+    from .cache import load_cache
+
+    try:
+        Refinements(load_cache(path)).prepare(spacing=True)
+    except (ReflMorphError, MemoryError, OSError) as e:
+        return f"the cache's grids were not made ({e}); the first start makes them"
+    return None
 
 
 def _subset(mesh: ReflectedMesh, keep: np.ndarray) -> ReflectedMesh:

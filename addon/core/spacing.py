@@ -13,7 +13,7 @@ an exact least over the cell (beta a greatest too, for t < 0), and
     |J_u|^2 >= alpha_min + 2 beta_min t + gamma_min t^2      for t >= 0
 at every point of the cell. Its least is kept per cell over *bins* of t (geometric: a ray's
 spacing grows about linearly along it), and per seed of a probe's ray octree (octree.py) the
-least over its *window*, the cells within half a seed stride: every cell of the seed's block.
+least over its *window*, the cells within half a seed stride (its block, where the seed is central).
 The window's rays lie within rho(t) = rho_0 + rho_1 t of the seed's ray (their largest start
 and direction offsets), nearly square to it, so a point of a box seen through the window has
 its t where the seed's ray comes within rho(t) of the box, and within rho_0 of where the box
@@ -22,8 +22,9 @@ of the seed's window's bins at the t of the part of the leaf in the voxel, over 
 A cell whose rays crowd far closer than its layer's typically do (SPECIAL: a caustic, where the
 spacing goes to 0, or a halo's crossing rays) is left out of the windows and marks only the
 voxels its own rays pass, piece by piece of t, so that it does not lower a whole window's
-reach. The bound holds where a point's cell lies in the window of a seed its leaf lists (the
-octree's tubes, capped, cover the map's rays); SAFETY allows for float32 patches and for that.
+reach; so does a cell in no window. The bound holds where a point's cell lies in the window of
+a seed its leaf lists (the octree's tubes, capped, cover the map's rays: assumed, as reach.py
+assumes it); SAFETY allows for float32 round-off.
 A voxel no leaf with seeds meets holds no ray (reach.py): infinite, since no edge there is seen.
 
 Voxels: RESOLUTION per side of the scene box, [x, y, z] indexing. Kept beside the cache like
@@ -92,8 +93,14 @@ def _location_least(projector, lo, hi, half: int) -> np.ndarray:
     n = patches.size - 1
     bounds = [_cell_bounds(patches.hot, patches.valid, axis) for axis in (0, 1)]
     per_cell = np.minimum(*(_binned(*b, edges) for b in bounds))
-    special = _special(per_cell, n)
-    _seeded(out, lo, hi, projector, np.where(special[:, None], np.inf, per_cell), edges, half)
+    windows = _windows(projector, half)
+    # A cell in no seed's window (a block whose seed is off its centre, at a layer's edge) is
+    # marked on its own too.
+    layer, _, wi, wj = windows
+    covered = np.zeros((len(per_cell) // (n * n), n, n), bool)
+    covered[layer[:, None, None], wi[:, :, None], wj[:, None, :]] = True
+    special = _special(per_cell, n) | (np.isfinite(per_cell[:, 1]) & ~covered.reshape(-1))
+    _seeded(out, lo, hi, projector, np.where(special[:, None], np.inf, per_cell), edges, windows)
     _mark(out, lo, hi, *_rasterized(patches, np.nonzero(special)[0], bounds, float(((hi - lo) / RESOLUTION).min())))
     return out
 
@@ -111,22 +118,29 @@ def _special(per_cell, n: int) -> np.ndarray:
     return low.any(axis=2).reshape(-1)
 
 
-def _seeded(out, lo, hi, projector, per_cell, edges, half: int):
+def _windows(projector, half: int):
+    """Per seed of the octree: its layer, its cell's column j, and its window's rows and
+    columns (half cells either side, clipped to the map)."""
+    n, w = projector.patches.size - 1, projector.patches.size
+    texel = projector.octree.seeds.astype(np.int64)
+    plane, i, j = texel // (w * w), (texel % (w * w)) // w, texel % w
+    layer = np.stack([p.layer for p in projector.rays.planes])[plane, i, j].astype(np.int64) \
+        if projector.rays.planes else np.zeros(0, np.int64)
+    span = np.arange(-half, half + 1)
+    i, j = np.minimum(i, n - 1), np.minimum(j, n - 1)
+    return layer, j, np.clip(i[:, None] + span, 0, n - 1), np.clip(j[:, None] + span, 0, n - 1)
+
+
+def _seeded(out, lo, hi, projector, per_cell, edges, windows):
     """out lowered per voxel to the least, over the entries of the leaves it meets, of the
     seed's window's bound over the t where the seed's ray nears the leaf in it (docstring)."""
     octree, patches = projector.octree, projector.patches
-    n, w = patches.size - 1, patches.size
+    n = patches.size - 1
     if len(octree.entries) == 0:
         return
-    # Each seed's layer and cell, and the least over its window of cells (clipped to the map).
-    texel = octree.seeds.astype(np.int64)
-    plane, i, j = texel // (w * w), (texel % (w * w)) // w, texel % w
-    layer = np.stack([p.layer for p in projector.rays.planes])[plane, i, j].astype(np.int64)
-    span = np.arange(-half, half + 1)
-    wi = np.clip(np.minimum(i, n - 1)[:, None] + span, 0, n - 1)
-    wj = np.clip(np.minimum(j, n - 1)[:, None] + span, 0, n - 1)
-    rows = _sliding_min(per_cell.reshape(-1, n, n, per_cell.shape[1]), half)  # least over j's window
-    per_seed = rows[layer[:, None], wi, np.minimum(j, n - 1)[:, None]].min(axis=1)  # (seeds, bins)
+    layer, j, wi, wj = windows
+    rows = _sliding_min(per_cell.reshape(-1, n, n, per_cell.shape[1]), wj.shape[1] // 2)  # least over j's window
+    per_seed = rows[layer[:, None], wi, j[:, None]].min(axis=1)  # (seeds, bins)
     rho0, rho1 = _window_spread(projector, layer, wi, wj)
     # Per leaf, the voxels it meets; per (voxel, entry of the leaf) the part of the leaf's box
     # in the voxel, and the t at which the seed's window may pass it (_window_t).
@@ -239,7 +253,7 @@ def _binned(alpha, beta_min, beta_max, gamma, step, edges):
     """(cells, bins): per cell the least of its bound on |J|^2 over each bin of t; the first
     bin is t from -step (the cell's largest start step: projection.py sees a point up to a
     footprint behind a ray's start) to 0."""
-    out = np.empty((len(alpha), len(edges) - 1))
+    out = np.empty((len(alpha), len(edges) - 1), np.float32)  # cells x 34 bins: float32 halves it
     out[:, 0] = _least_of(alpha, beta_max, gamma, -step, 0.0)
     for k in range(1, len(edges) - 1):
         out[:, k] = _least_of(alpha, beta_min, gamma, edges[k], edges[k + 1])
@@ -327,9 +341,12 @@ def _near_box(S, R, rho0, rho1, lo, hi):
 
 
 def _least_of(alpha, beta, gamma, t0, t1):
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = np.clip(np.nan_to_num(-beta / gamma, nan=0.0, posinf=0.0, neginf=0.0), t0, np.maximum(t0, t1))
-        return alpha + t * (2 * beta + gamma * t)
+    """min over t in [t0, t1] of alpha + 2 beta t + gamma t^2 (gamma >= 0; where it is 0, a
+    line: least at the end it falls towards, -inf if that end is infinite)."""
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        vertex = np.where(gamma > 0, -beta / np.where(gamma > 0, gamma, 1.0), np.where(beta < 0, np.inf, -np.inf))
+        t = np.clip(vertex, t0, np.maximum(t0, t1))
+        return np.where(np.isinf(t), -np.inf, alpha + t * (2 * beta + gamma * t))
 
 
 def _dot(a, b):

@@ -57,8 +57,8 @@ def subdivide(mesh: ReflectedMesh, views, max_edge: float, min_edge: float = 0.0
     is seen; no edge shorter than ``min_edge`` is split (at a caustic the rays' spacing goes to
     zero).
 
-    ``least(points)``: a lower bound on the rays' spacing at each point in any view (sampled,
-    spacing.py; 0 where unknown). An edge shorter than BOUNDARY_PIXELS of it at both ends (and than
+    ``least(points)``: a lower bound on the rays' spacing at each point in any view (spacing.py;
+    0 where rays may cross). An edge shorter than BOUNDARY_PIXELS of it at both ends (and than
     ``max_edge``) is split by no test, so its ends are not asked for: points are projected only
     when an edge that reaches them needs judging.
     """

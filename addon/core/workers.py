@@ -38,7 +38,8 @@ class Workers:
         return list(self._threads().map(fn, np.array_split(items, workers)))
 
     def each(self, fn, items) -> list:
-        """``fn`` of each of a few big ``items`` (each a task of its own), in threads."""
+        """``fn`` of each of a few big ``items`` (each a task of its own), in threads. ``fn``
+        must not use the pool itself (split or each): the pool is bounded and would deadlock."""
         if _workers() == 1 or len(items) < 2:
             return [fn(item) for item in items]
         return list(self._threads().map(fn, items))
