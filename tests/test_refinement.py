@@ -10,7 +10,8 @@ from addon.core import BuildSettings, Grid, build_cache, cachefile
 from addon.core.primitives import quad
 from addon.core.derived import FOLDER
 from addon.core.reach import RESOLUTION, Reach, occupied
-from addon.core.refinement import Refinements, _views, refine
+from addon.core.refinement import Refinements, _max_edge, _views, refine
+from addon.core.subdivision import BOUNDARY_PIXELS
 from addon.core.subdivision import ReflectedMesh, chunked
 
 
@@ -161,8 +162,9 @@ def bowl_cache(tmp_path_factory):
 @pytest.mark.parametrize("mirror", ["sphere", "bowl"])
 def test_the_spacing_bound_is_below_every_footprint_the_probes_see(sphere_cache, bowl_cache, mirror):
     """At points all over the box, the bound is at most the least footprint (ray spacing) any
-    probe's view shows the point with, and on the sphere it is no trivial bound: within 4x of
-    it for most points seen."""
+    probe's view shows the point with, unless both reach the spacing at which refinement splits
+    no edge it keeps; and on the sphere it is no trivial bound: within 4x of it for most points
+    seen."""
     cache = sphere_cache if mirror == "sphere" else bowl_cache
     lo, hi = cache.box
     points = np.random.default_rng(4).uniform(lo, hi, (6000, 3))
@@ -170,7 +172,8 @@ def test_the_spacing_bound_is_below_every_footprint_the_probes_see(sphere_cache,
     seen = (view >= 0).any(axis=1)
     footprint = np.where(view >= 0, spacing, np.inf).min(axis=1)[seen]
     bound = Refinements(cache).spacing.at(points)[seen]
-    assert seen.sum() > 1000 and (bound <= footprint).all(), (bound / footprint).max()
+    enough = _max_edge(cache) / BOUNDARY_PIXELS
+    assert seen.sum() > 1000 and (np.minimum(bound, enough) <= footprint).all(), (bound / footprint).max()
     if mirror == "sphere":
         assert np.median(bound / footprint) > 0.25, np.median(bound / footprint)
 

@@ -37,7 +37,8 @@ MAX_EDGE_SHARE = 1 / 48
 MANY_LAYERS = 8
 # What an item's key covers besides its inputs: change it when refinement changes its answer.
 _RECIPE = ("refined", 1, MIN_EDGE_SHARE, MAX_EDGE_SHARE, MANY_LAYERS, MAX_SLOTS, IMAGES, EDGE_PIXELS, BOUNDARY_PIXELS)
-_SPACING_RECIPE = (4, SPACING_RESOLUTION, SAFETY, FIRST_BIN, BIN_RATIO, SPECIAL, MANY_LAYERS)
+_SPACING_RECIPE = (5, SPACING_RESOLUTION, SAFETY, FIRST_BIN, BIN_RATIO, SPECIAL, MANY_LAYERS, MAX_EDGE_SHARE,
+                   BOUNDARY_PIXELS)
 # Objects with more points than this are refined with the spacing bound (spacing.py): made once
 # per cache, it costs about what projecting this many points at the probes does.
 BOUNDED_POINTS = 50_000
@@ -66,9 +67,14 @@ def refine(cache, mesh: ReflectedMesh, owner: np.ndarray | None = None, least=No
         np.asarray(owner, np.float64).reshape(-1, 1)
     diagonal = float(np.linalg.norm(cache.box[1] - cache.box[0]))
     fine = subdivide(ReflectedMesh(mesh.positions, mesh.triangles, attributes, mesh.labels), chunked(_views(cache)),
-                     max_edge=diagonal * MAX_EDGE_SHARE, min_edge=diagonal * MIN_EDGE_SHARE, least=least)
+                     max_edge=_max_edge(cache), min_edge=diagonal * MIN_EDGE_SHARE, least=least)
     del fine.attributes["owner"]
     return fine
+
+
+def _max_edge(cache) -> float:
+    """subdivide's max_edge: MAX_EDGE_SHARE of the scene box diagonal."""
+    return float(np.linalg.norm(cache.box[1] - cache.box[0])) * MAX_EDGE_SHARE
 
 
 def _probes(cache) -> list[int]:
@@ -129,7 +135,8 @@ class Refinements:
                     self._spacing = Spacing(*self.cache.box, kept[0]["least"])
                 else:
                     probes = [self.cache.location(i) for i in _probes(self.cache)]
-                    self._spacing = Spacing.of(self.cache.box, probes, self.cache.settings.seed_stride)
+                    self._spacing = Spacing.of(self.cache.box, probes, self.cache.settings.seed_stride,
+                                               _max_edge(self.cache) / BOUNDARY_PIXELS)
                     self.store.save("spacing", key, {"least": self._spacing.least})
             return self._spacing
 

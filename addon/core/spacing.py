@@ -53,6 +53,9 @@ BIN_RATIO = 1.25
 # A cell whose rays crowd this much closer (in some bin) than its layer's median cell's is
 # marked on its own (_special).
 SPECIAL = 0.25
+# Voxel marks (or seed and voxel pairs) made at a time: memory stays ~100 MB where a shallow
+# leaf meets thousands of voxels or a caustic's fanning rays cross many.
+PAIRS = 1_000_000
 # Rows of PatchTable.hot: per axis of the map, the derivative's value at the cell's near edge
 # and its change across the cell, for S then R (patches.py: X = a + b u + c v + d u v).
 _AXES = (((3, 6), (9, 12), (15, 18), (21, 24)),  # d/du = b + d v
@@ -68,11 +71,15 @@ class Spacing:
     least: np.ndarray  # (R, R, R) float32, metres; 0 where rays may cross, inf: no ray passes
 
     @classmethod
-    def of(cls, box, projectors, stride: int) -> "Spacing":
+    def of(cls, box, projectors, stride: int, enough: float = np.inf) -> "Spacing":
         """From the probes' LocationProjectors (their patches and octrees), one at a time on
-        the engine's threads; ``stride``: the octrees' seed stride (windows of half of it)."""
+        the engine's threads; ``stride``: the octrees' seed stride (windows of half of it).
+        ``enough``: a spacing at which no edge refinement keeps is split any more (its longest
+        over BOUNDARY_PIXELS): rays no closer than it are not marked (inf), which bounds the
+        work where rays fan out."""
         lo, hi = (np.asarray(b, np.float64) for b in box)
-        per_probe = WORKERS.each(lambda projector: _location_least(projector, lo, hi, -(-stride // 2)), projectors)
+        per_probe = WORKERS.each(lambda projector: _location_least(projector, lo, hi, -(-stride // 2), enough),
+                                 projectors)
         least = np.minimum.reduce(per_probe) if per_probe else np.full((RESOLUTION,) * 3, np.inf)
         return cls(lo, hi, (SAFETY * least).astype(np.float32))
 
@@ -84,15 +91,16 @@ class Spacing:
         return self.least[v[:, 0], v[:, 1], v[:, 2]].astype(np.float64)
 
 
-def _location_least(projector, lo, hi, half: int) -> np.ndarray:
-    """(R, R, R) one location's bound on the spacing (unscaled; inf where no ray passes).
-    ``half``: the windows' half width in cells."""
+def _location_least(projector, lo, hi, half: int, enough: float) -> np.ndarray:
+    """(R, R, R) one location's bound on the spacing (unscaled; inf where no ray passes, or
+    none closer than ``enough``). ``half``: the windows' half width in cells."""
     patches = projector.patches
     out = np.full((RESOLUTION,) * 3, np.inf)
     edges = _bin_edges(lo, hi)
     n = patches.size - 1
     bounds = [_cell_bounds(patches.hot, patches.valid, axis) for axis in (0, 1)]
     per_cell = np.minimum(*(_binned(*b, edges) for b in bounds))
+    per_cell[per_cell >= enough ** 2] = np.inf  # as good as no ray (Spacing.of)
     windows = _windows(projector, half)
     # A cell in no seed's window (a block whose seed is off its centre, at a layer's edge) is
     # marked on its own too.
@@ -101,7 +109,8 @@ def _location_least(projector, lo, hi, half: int) -> np.ndarray:
     covered[layer[:, None, None], wi[:, :, None], wj[:, None, :]] = True
     special = _special(per_cell, n) | (np.isfinite(per_cell[:, 1]) & ~covered.reshape(-1))
     _seeded(out, lo, hi, projector, np.where(special[:, None], np.inf, per_cell), edges, windows)
-    _mark(out, lo, hi, *_rasterized(patches, np.nonzero(special)[0], bounds, float(((hi - lo) / RESOLUTION).min())))
+    _rasterized(out, lo, hi, patches, np.nonzero(special & np.isfinite(per_cell).any(axis=1))[0], bounds,
+                float(((hi - lo) / RESOLUTION).min()), enough)
     return out
 
 
@@ -143,28 +152,50 @@ def _seeded(out, lo, hi, projector, per_cell, edges, windows):
     per_seed = rows[layer[:, None], wi, j[:, None]].min(axis=1)  # (seeds, bins)
     rho0, rho1 = _window_spread(projector, layer, wi, wj)
     # Per leaf, the voxels it meets; per (voxel, entry of the leaf) the part of the leaf's box
-    # in the voxel, and the t at which the seed's window may pass it (_window_t).
+    # in the voxel, and the t at which the seed's window may pass it (_window_t). Only entries
+    # whose window bounds anything (below ``enough``), a bounded number of pairs at a time.
+    useful = np.isfinite(per_seed).any(axis=1)
     counts = np.diff(octree.offsets.astype(np.int64)).reshape(-1, octree.n_layers).sum(axis=1)
-    leaf = np.nonzero(counts > 0)[0]
+    starts = octree.offsets.astype(np.int64)[np.arange(len(counts)) * octree.n_layers]
+    owner, k = _ragged(counts)
+    entry = octree.entries.astype(np.int64)[starts[owner] + k]
+    keep = useful[entry]
+    owner, entry = owner[keep], entry[keep]  # (leaf, seed) of the useful entries, by leaf
+    leaf, first_entry, per_leaf = np.unique(owner, return_index=True, return_counts=True)
+    if len(leaf) == 0:
+        return
     leaf_lo, leaf_size = octree.leaf_boxes()
     leaf_lo, leaf_hi = leaf_lo[leaf], leaf_lo[leaf] + leaf_size[leaf]
     size = (hi - lo) / RESOLUTION
     first, last = _voxel_range(lo, size, leaf_lo, leaf_hi)
-    pair, ijk = _expand(first, last - first)
-    box_lo = np.maximum(leaf_lo[pair], lo + ijk * size)
-    box_hi = np.minimum(leaf_hi[pair], lo + (ijk + 1) * size)
-    start = octree.offsets.astype(np.int64)[leaf * octree.n_layers]
-    at, k = _ragged(counts[leaf][pair])
-    seed = octree.entries.astype(np.int64)[start[pair][at] + k]
+    work = (last - first).prod(axis=1) * per_leaf  # pairs per leaf
     table = projector.seed_table.astype(np.float64)  # S.xyz, length, R.xyz per seed
-    t0, t1 = _window_t(table[0:3, seed].T, table[4:7, seed].T, rho0[seed], rho1[seed], box_lo[at], box_hi[at])
-    # The bins the t range meets (the first, behind the rays' starts, where it reaches t = 0).
     bins = len(edges) - 1
-    first_bin = np.clip(np.searchsorted(edges, t0, "left") - 1, 0, bins - 1)
-    last_bin = np.clip(np.searchsorted(edges, t1, "right") - 1, 0, bins - 1)
-    value = np.where(t1 >= t0, _range_min(per_seed, seed, first_bin, last_bin), np.inf)
-    voxel = ijk[at]
-    np.minimum.at(out, (voxel[:, 0], voxel[:, 1], voxel[:, 2]), np.sqrt(np.maximum(value, 0.0)))
+    for part in _chunks(work, PAIRS):
+        pair, ijk = _expand(first[part], last[part] - first[part])
+        pair = part[pair]
+        box_lo = np.maximum(leaf_lo[pair], lo + ijk * size)
+        box_hi = np.minimum(leaf_hi[pair], lo + (ijk + 1) * size)
+        at, k = _ragged(per_leaf[pair])
+        seed = entry[first_entry[pair][at] + k]
+        t0, t1 = _window_t(table[0:3, seed].T, table[4:7, seed].T, rho0[seed], rho1[seed], box_lo[at], box_hi[at])
+        # The bins the t range meets (the first, behind the rays' starts, where it reaches t = 0).
+        first_bin = np.clip(np.searchsorted(edges, t0, "left") - 1, 0, bins - 1)
+        last_bin = np.clip(np.searchsorted(edges, t1, "right") - 1, 0, bins - 1)
+        value = np.where(t1 >= t0, _range_min(per_seed, seed, first_bin, last_bin), np.inf)
+        voxel = ijk[at]
+        np.minimum.at(out, (voxel[:, 0], voxel[:, 1], voxel[:, 2]), np.sqrt(np.maximum(value, 0.0)))
+
+
+def _chunks(work, most: int):
+    """Consecutive index ranges of ``work`` (per item) summing to about ``most`` each (an item
+    above it alone)."""
+    if len(work) == 0:
+        return []
+    total = np.cumsum(work)
+    cut = np.searchsorted(total, np.arange(most, int(total[-1]), most), "right")
+    bounds = np.unique(np.concatenate([[0], cut, [len(work)]]))
+    return [np.arange(a, b) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
 
 
 def _range_min(values, row, first, last):
@@ -204,23 +235,27 @@ def _expand(first, extent):
     return owner, first[owner] + np.stack([k // (ex[:, 1] * ex[:, 2]), (k // ex[:, 2]) % ex[:, 1], k % ex[:, 2]], axis=1)
 
 
-def _rasterized(patches, cells, bounds, h: float):
-    """Voxel boxes and values of single cells: per cell, its rays cut into pieces of t ``h``
-    long (a voxel's side), each the box around its four corner rays over the piece (the
-    bilinear patch lies within their hull) with the cell's least bound over it."""
+def _rasterized(out, lo, hi, patches, cells, bounds, h: float, enough: float):
+    """out lowered by single cells: per cell, its rays cut into pieces of t ``h`` long (a
+    voxel's side), each the box around its four corner rays over the piece (the bilinear patch
+    lies within their hull) with the cell's least bound over it (those below ``enough``)."""
     n = patches.size - 1
-    layer, ij = cells // (n * n), cells % (n * n)
-    i, j = ij // n, ij % n
-    corners = np.stack([patches.texels[layer, i + di, j + dj] for di in (0, 1) for dj in (0, 1)], axis=1)  # (c, 4, 8)
-    S, R = corners[..., 0:3].astype(np.float64), corners[..., 3:6].astype(np.float64)
-    step = np.maximum(bounds[0][4][cells], bounds[1][4][cells])
-    span = corners[..., 7].astype(np.float64).max(axis=1) + 2 * step  # from -step to the longest + step
-    c, k = _ragged(np.ceil(span / h).astype(np.int64))
-    ta = -step[c] + k * h
-    tb = ta + h
-    value = np.minimum(*(_least_on(*(x[cells][c] for x in b[:4]), ta, tb) for b in bounds))
-    points = np.concatenate([S[c] + t[:, None, None] * R[c] for t in (ta, tb)], axis=1)  # (m, 8, 3)
-    return points.min(axis=1), points.max(axis=1), value
+    for part in _chunks(np.ones(len(cells), np.int64), PAIRS // 64):
+        c_all = cells[part]
+        layer, ij = c_all // (n * n), c_all % (n * n)
+        i, j = ij // n, ij % n
+        corners = np.stack([patches.texels[layer, i + di, j + dj] for di in (0, 1) for dj in (0, 1)], axis=1)
+        S, R = corners[..., 0:3].astype(np.float64), corners[..., 3:6].astype(np.float64)
+        step = np.maximum(bounds[0][4][c_all], bounds[1][4][c_all])
+        span = corners[..., 7].astype(np.float64).max(axis=1) + 2 * step  # from -step to the longest + step
+        c, k = _ragged(np.ceil(span / h).astype(np.int64))
+        ta = -step[c] + k * h
+        tb = ta + h
+        value = np.minimum(*(_least_on(*(x[c_all][c] for x in b[:4]), ta, tb) for b in bounds))
+        low = np.nonzero(value < enough ** 2)[0]
+        c, ta, tb, value = c[low], ta[low], tb[low], value[low]
+        points = np.concatenate([S[c] + t[:, None, None] * R[c] for t in (ta, tb)], axis=1)  # (m, 8, 3)
+        _mark(out, lo, hi, points.min(axis=1), points.max(axis=1), value)
 
 
 def _least_on(alpha, beta_min, beta_max, gamma, t0, t1):
@@ -236,8 +271,10 @@ def _mark(out, lo, hi, box_lo, box_hi, values):
     if len(values) == 0:
         return
     first, last = _voxel_range(lo, (hi - lo) / RESOLUTION, box_lo, box_hi)
-    owner, ijk = _expand(first, last - first)
-    np.minimum.at(out, (ijk[:, 0], ijk[:, 1], ijk[:, 2]), np.sqrt(np.maximum(values, 0.0))[owner])
+    root = np.sqrt(np.maximum(values, 0.0))
+    for part in _chunks((last - first).prod(axis=1), PAIRS):
+        owner, ijk = _expand(first[part], last[part] - first[part])
+        np.minimum.at(out, (ijk[:, 0], ijk[:, 1], ijk[:, 2]), root[part][owner])
 
 
 def _bin_edges(lo, hi) -> np.ndarray:
