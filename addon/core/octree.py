@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import ragged
 from .location import LocationRays
 
 # Tube radius = this times the largest distance to a neighbouring seed: a point among four
@@ -159,10 +160,8 @@ class RayOctree:
         base = np.where(ok, leaves, 0) * self.n_layers + layer
         start = np.where(ok, self.offsets[base], 0).astype(np.int64)
         count = np.where(ok, self.offsets[base + 1] - self.offsets[base], 0).astype(np.int64)
-        owner = np.repeat(np.arange(len(leaves)), count)
-        first = np.cumsum(count) - count
-        pos = np.arange(int(count.sum())) - np.repeat(first, count) + np.repeat(start, count)
-        return owner, self.entries[pos].astype(np.int64)
+        owner, place = ragged.expand(count)
+        return owner, self.entries[start[owner] + place].astype(np.int64)
 
     def leaf_boxes(self) -> tuple[np.ndarray, np.ndarray]:
         """(leaves, 3) lower corner and size of each leaf's box, by leaf number."""

@@ -32,6 +32,7 @@ import numpy as np
 
 from .location import LocationRays
 from .octree import RayOctree
+from . import ragged
 from .patches import PatchTable
 
 # Newton iterations at most, the largest step (in ray-map pixels) one may take, and the step
@@ -193,8 +194,8 @@ class LocationProjector:
         cell, fu, fv = _cell(self.patches, np.maximum(layer, 0), i.astype(np.float32), j.astype(np.float32))
         _, Su, Sv, R, Ru, Rv = _patch(self.patches.hot, cell, fu, fv)
         with np.errstate(invalid="ignore"):
-            c = np.stack([_dot(Su, _cross(Sv, R)), _dot(Ru, _cross(Sv, R)) + _dot(Su, _cross(Rv, R)),
-                          _dot(Ru, _cross(Rv, R))])
+            c = np.stack([dot(Su, _cross(Sv, R)), dot(Ru, _cross(Sv, R)) + dot(Su, _cross(Rv, R)),
+                          dot(Ru, _cross(Rv, R))])
         return np.nan_to_num(c).astype(np.float32)
 
     def _leaf_images(self) -> np.ndarray:
@@ -246,11 +247,11 @@ class LocationProjector:
             owner, seed = owner[keep], seed[keep]
         rows = np.take(self.seed_table, seed, axis=1)
         w = np.take(np.ascontiguousarray(np.asarray(points).T, dtype=np.float32), owner, axis=1) - rows[0:3]
-        t = np.minimum(np.maximum(_dot(w, rows[4:7]), 0.0), rows[3])
+        t = np.minimum(np.maximum(dot(w, rows[4:7]), 0.0), rows[3])
         d = w - t * rows[4:7]
         c = np.take(self.seed_turn, seed, axis=1)
         image = ((c[0] + t * (c[1] + t * c[2])) > 0).astype(np.int8)
-        return owner, seed, _dot(d, d), image
+        return owner, seed, dot(d, d), image
 
     def closest_seeds(self, points: np.ndarray, layer: int, own: bool = False, leaves=None,
                       image: int | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -260,7 +261,7 @@ class LocationProjector:
         owner, seed, d2, to = self._candidates(points, layer, own, leaves)
         if image is not None:
             d2 = np.where(to == image, d2, np.inf)
-        first, dist2 = segmented_argmin(d2, owner, len(points))
+        first, dist2 = ragged.argmin(d2, owner, len(points))
         first = np.where(np.isfinite(dist2), first, -1)
         best = np.full(len(points), -1, np.int64)
         best[first >= 0] = seed[first[first >= 0]]
@@ -274,7 +275,7 @@ class LocationProjector:
         out = np.full((len(points), IMAGES, 2), np.nan, np.float32)
         for image in np.nonzero(wanted.any(axis=0))[0]:
             mine = np.where((to == image) & wanted[owner, image], d2, np.inf)
-            first, dist2 = segmented_argmin(mine, owner, len(points))
+            first, dist2 = ragged.argmin(mine, owner, len(points))
             has = (first >= 0) & np.isfinite(dist2)
             out[has, image] = self.seed_pixel[seed[first[has]]]
         return out
@@ -388,10 +389,10 @@ def _mate_starts(P, leaves, sol: _Solution, missing) -> np.ndarray:
     count = np.minimum(np.searchsorted(leaves[solved], leaves[missing], "right") - first, MATES)
     has = count > 0
     missing, first, count = missing[has], first[has], count[has]
-    pair = np.repeat(np.arange(len(missing)), count)
-    mate = solved[first[pair] + np.arange(len(pair)) - np.repeat(np.cumsum(count) - count, count)]
+    pair, place = ragged.expand(count)
+    mate = solved[first[pair] + place]
     d = P[missing[pair]] - P[mate]
-    best, _ = segmented_argmin(np.einsum("ij,ij->i", d, d), pair, len(missing))
+    best, _ = ragged.argmin(np.einsum("ij,ij->i", d, d), pair, len(missing))
     start[missing] = sol.pixel[mate[best]]
     return start
 
@@ -407,20 +408,6 @@ def trivial_distance(lo, hi) -> float:
     """Under this distance after its last bounce a point on the reflector a layer ends on is its
     own, trivial, image (TRIVIAL_SHARE of the scene box's diagonal)."""
     return TRIVIAL_SHARE * float(np.linalg.norm(np.asarray(hi, np.float64) - np.asarray(lo, np.float64)))
-
-
-def segmented_argmin(values: np.ndarray, owner: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """For ragged groups (``owner`` ascending), the index of each group's minimum and the minimum."""
-    counts = np.bincount(owner, minlength=n)
-    starts = np.cumsum(counts) - counts
-    has = counts > 0
-    mins = np.full(n, np.inf, values.dtype if len(values) else np.float64)
-    first = np.full(n, -1, np.int64)
-    if has.any():
-        mins[has] = np.minimum.reduceat(values, starts[has])
-        idx = np.where(values <= mins[owner], np.arange(len(values)), len(values))
-        first[has] = np.minimum.reduceat(idx, starts[has])
-    return first, mins
 
 
 def _patch(hot, cell, fu, fv):
@@ -473,7 +460,8 @@ def patch_point(table: PatchTable, layer: int, ci, cj) -> PatchPoint:
                       _scalar_patch(table.aux, 4, cell, fu, fv), table.valid[cell] & inside, cell, fu, fv)
 
 
-def _dot(a, b):
+def dot(a, b):
+    """a . b of (3, ...) arrays, component first."""
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
 
@@ -496,10 +484,10 @@ def newton(table: PatchTable, chain: list[int], P, start, eye) -> _Solution:
         pt = patch_point(table, layer, ci, cj)
         F = P32 - pt.S - t * pt.R
         Ju, Jv = pt.Su + t * pt.Ru, pt.Sv + t * pt.Rv
-        footprint = np.sqrt(np.minimum(_dot(Ju, Ju), _dot(Jv, Jv)))
-        image = (_dot(Ju, _cross(Jv, pt.R)) > 0).astype(np.int8)
-        along = t * np.sqrt(_dot(pt.R, pt.R))
-        valid = (pt.ok & (np.sqrt(_dot(F, F)) <= RESIDUAL_PIXELS * footprint)
+        footprint = np.sqrt(np.minimum(dot(Ju, Ju), dot(Jv, Jv)))
+        image = (dot(Ju, _cross(Jv, pt.R)) > 0).astype(np.int8)
+        along = t * np.sqrt(dot(pt.R, pt.R))
+        valid = (pt.ok & (np.sqrt(dot(F, F)) <= RESIDUAL_PIXELS * footprint)
                  & (along >= -footprint) & (along <= pt.length + footprint))
         local = pt.cell - layer * table.cells_per_layer
         segments = [_patch(table.hot, local + l * table.cells_per_layer, pt.fu, pt.fv) for l in chain]
@@ -519,7 +507,7 @@ def _iterate(field, P32, start):
     ci = start[:, 0].astype(np.float32)
     cj = start[:, 1].astype(np.float32)
     S, _, _, R, _, _ = field(ci, cj)
-    t = _dot(P32 - S, R) / _dot(R, R)
+    t = dot(P32 - S, R) / dot(R, R)
     # Iterate on the points still moving only: from a neighbour's answer most converge in two.
     act = np.arange(len(t))
     for _ in range(ITERATIONS):
@@ -547,25 +535,25 @@ def seen_from(S, Su, Sv, R, Ru, Rv, location, eye):
     direction R_E = d - 2 N (N . d) with its derivatives, d the unit direction from ``eye`` to S,
     N the mirror's normal recovered from the stored ray (the bisector of R and the direction
     from ``location``). Vectors (3, n); R_E is a unit vector, so t is the distance after S."""
-    Rlen = np.sqrt(_dot(R, R))
+    Rlen = np.sqrt(dot(R, R))
     r = R / Rlen
     to_location = S - location[:, None]
-    dl = np.sqrt(_dot(to_location, to_location))
+    dl = np.sqrt(dot(to_location, to_location))
     d_location = to_location / dl
     m = r - d_location
-    mlen = np.sqrt(_dot(m, m))
+    mlen = np.sqrt(dot(m, m))
     N = m / mlen
     to_eye = S - eye[:, None]
-    de = np.sqrt(_dot(to_eye, to_eye))
+    de = np.sqrt(dot(to_eye, to_eye))
     d = to_eye / de
-    Nd = _dot(N, d)
+    Nd = dot(N, d)
     RE = d - 2 * N * Nd
     turned = []
     for Sx, Rx in ((Su, Ru), (Sv, Rv)):
-        dm = (Rx - r * _dot(r, Rx)) / Rlen - (Sx - d_location * _dot(d_location, Sx)) / dl
-        dN = (dm - N * _dot(N, dm)) / mlen
-        dd = (Sx - d * _dot(d, Sx)) / de
-        turned.append(dd - 2 * (dN * Nd + N * (_dot(dN, d) + _dot(N, dd))))
+        dm = (Rx - r * dot(r, Rx)) / Rlen - (Sx - d_location * dot(d_location, Sx)) / dl
+        dN = (dm - N * dot(N, dm)) / mlen
+        dd = (Sx - d * dot(d, Sx)) / de
+        turned.append(dd - 2 * (dN * Nd + N * (dot(dN, d) + dot(N, dd))))
     return S, Su, Sv, RE, turned[0], turned[1]
 
 
@@ -587,9 +575,9 @@ def newton_at_eye(table: PatchTable, layer: int, P, start, location, eye):
         S, Su, Sv, R, Ru, Rv = field(ci, cj)
         F = P32 - S - t * R
         Ju, Jv = Su + t * Ru, Sv + t * Rv
-        footprint = np.sqrt(np.minimum(_dot(Ju, Ju), _dot(Jv, Jv)))
-        image = (_dot(Ju, _cross(Jv, R)) > 0).astype(np.int8)
-        valid = (pt.ok & (np.sqrt(_dot(F, F)) <= RESIDUAL_PIXELS * footprint)
+        footprint = np.sqrt(np.minimum(dot(Ju, Ju), dot(Jv, Jv)))
+        image = (dot(Ju, _cross(Jv, R)) > 0).astype(np.int8)
+        valid = (pt.ok & (np.sqrt(dot(F, F)) <= RESIDUAL_PIXELS * footprint)
                  & (t >= -footprint) & (t <= pt.length + footprint) & np.isfinite(S).all(axis=0))
     return valid, S.T.astype(np.float64), t.astype(np.float64), image
 
@@ -600,10 +588,10 @@ def pixel_gradient(table: PatchTable, layer: int, P, pixel) -> np.ndarray:
     P32 = np.ascontiguousarray(np.asarray(P).T, dtype=np.float32)
     cell, fu, fv = _cell(table, layer, pixel[:, 0].astype(np.float32), pixel[:, 1].astype(np.float32))
     S, Su, Sv, R, Ru, Rv = _patch(table.hot, cell, fu, fv)
-    t = _dot(P32 - S, R) / _dot(R, R)
+    t = dot(P32 - S, R) / dot(R, R)
     Ju, Jv = Su + t * Ru, Sv + t * Rv
     with np.errstate(all="ignore"):
-        det = _dot(Ju, _cross(Jv, R))
+        det = dot(Ju, _cross(Jv, R))
         rows = np.stack([_cross(Jv, R) / det, _cross(R, Ju) / det])  # (2, 3, n)
     return np.nan_to_num(rows.transpose(2, 0, 1)).astype(np.float32)
 
@@ -611,12 +599,12 @@ def pixel_gradient(table: PatchTable, layer: int, P, pixel) -> np.ndarray:
 def _solve3(a, b, c, y):
     """x with x0 a + x1 b + x2 c = y, by Cramer's rule (columns (3, n))."""
     bc = _cross(b, c)
-    det = _dot(a, bc)
-    return _dot(y, bc) / det, _dot(a, _cross(y, c)) / det, _dot(a, _cross(b, y)) / det
+    det = dot(a, bc)
+    return dot(y, bc) / det, dot(a, _cross(y, c)) / det, dot(a, _cross(b, y)) / det
 
 
 def _unit(x):
-    return x / np.sqrt(_dot(x, x))
+    return x / np.sqrt(dot(x, x))
 
 
 def _dot_k(a, B):
@@ -640,7 +628,7 @@ def _eye_derivatives(segments, Ju, Jv, R, t, eye):
     """
     S1, S1u, S1v, R1 = segments[0][:4]
     to = S1 - eye.astype(np.float32)[:, None]
-    dist = np.sqrt(_dot(to, to))
+    dist = np.sqrt(dot(to, to))
     d = to / dist
     r_prev = _unit(R1)
     n1 = _unit(r_prev - d)
@@ -652,24 +640,24 @@ def _eye_derivatives(segments, Ju, Jv, R, t, eye):
         S, Su, Sv, Rj = segment[:4]
         r = _unit(Rj)
         m = r - r_prev
-        m_len = np.sqrt(_dot(m, m))
+        m_len = np.sqrt(dot(m, m))
         n = m / m_len
-        q = dS + np.sqrt(_dot(S - previous[0], S - previous[0])) * dR
-        dS = q - r_prev[:, None, :] * (_dot_k(n, q) / _dot(n, r_prev))[None]
+        q = dS + np.sqrt(dot(S - previous[0], S - previous[0])) * dR
+        dS = q - r_prev[:, None, :] * (_dot_k(n, q) / dot(n, r_prev))[None]
         # Shape operator: (du, dv) of the tangent move, then the normal's change along them.
-        a, b, c = _dot(Su, Su), _dot(Su, Sv), _dot(Sv, Sv)
+        a, b, c = dot(Su, Su), dot(Su, Sv), dot(Sv, Sv)
         gu, gv = _dot_k(Su, dS), _dot_k(Sv, dS)
         det = a * c - b * b
         du, dv = (c * gu - b * gv) / det, (a * gv - b * gu) / det
         normal_change = []
         for k in (4, 5):  # d/du and d/dv of the bisector of this and the previous direction
-            dr = (segment[k] - r * _dot(r, segment[k])) / np.sqrt(_dot(Rj, Rj))
-            dp = (previous[k] - r_prev * _dot(r_prev, previous[k])) / np.sqrt(_dot(previous[3], previous[3]))
+            dr = (segment[k] - r * dot(r, segment[k])) / np.sqrt(dot(Rj, Rj))
+            dp = (previous[k] - r_prev * dot(r_prev, previous[k])) / np.sqrt(dot(previous[3], previous[3]))
             dm = dr - dp
-            normal_change.append((dm - n * _dot(n, dm)) / m_len)
+            normal_change.append((dm - n * dot(n, dm)) / m_len)
         dN = normal_change[0][:, None, :] * du[None] + normal_change[1][:, None, :] * dv[None]
         dR = (dR - 2 * n[:, None, :] * _dot_k(n, dR)[None]
-              - 2 * (n[:, None, :] * _dot_k(r_prev, dN)[None] + _dot(r_prev, n)[None, None, :] * dN))
+              - 2 * (n[:, None, :] * _dot_k(r_prev, dN)[None] + dot(r_prev, n)[None, None, :] * dN))
         r_prev, previous = r, segment
     rhs = -(dS + t[None, None, :] * dR)
     jac = np.empty((3, 3, len(t)), np.float32)

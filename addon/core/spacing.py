@@ -37,6 +37,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import ragged
+from .projection import dot
 from .workers import WORKERS
 
 # Voxels per side: a 10 m box in 31 cm voxels, about the octree's fixed depth (2^5 per side).
@@ -157,7 +159,7 @@ def _seeded(out, lo, hi, projector, per_cell, edges, windows):
     useful = np.isfinite(per_seed).any(axis=1)
     counts = np.diff(octree.offsets.astype(np.int64)).reshape(-1, octree.n_layers).sum(axis=1)
     starts = octree.offsets.astype(np.int64)[np.arange(len(counts)) * octree.n_layers]
-    owner, k = _ragged(counts)
+    owner, k = ragged.expand(counts)
     entry = octree.entries.astype(np.int64)[starts[owner] + k]
     keep = useful[entry]
     owner, entry = owner[keep], entry[keep]  # (leaf, seed) of the useful entries, by leaf
@@ -176,7 +178,7 @@ def _seeded(out, lo, hi, projector, per_cell, edges, windows):
         pair = part[pair]
         box_lo = np.maximum(leaf_lo[pair], lo + ijk * size)
         box_hi = np.minimum(leaf_hi[pair], lo + (ijk + 1) * size)
-        at, k = _ragged(per_leaf[pair])
+        at, k = ragged.expand(per_leaf[pair])
         seed = entry[first_entry[pair][at] + k]
         t0, t1 = _window_t(table[0:3, seed].T, table[4:7, seed].T, rho0[seed], rho1[seed], box_lo[at], box_hi[at])
         # The bins the t range meets (the first, behind the rays' starts, where it reaches t = 0).
@@ -222,15 +224,9 @@ def _voxel_range(lo, size, box_lo, box_hi):
     return a, b
 
 
-def _ragged(count):
-    """For groups of ``count`` items: each item's group and its place in the group."""
-    owner = np.repeat(np.arange(len(count)), count)
-    return owner, np.arange(int(count.sum())) - np.repeat(np.cumsum(count) - count, count)
-
-
 def _expand(first, extent):
     """Per box of voxels (first ijk, extent), its voxels: (box of each, ijk)."""
-    owner, k = _ragged(extent.prod(axis=1))
+    owner, k = ragged.expand(extent.prod(axis=1))
     ex = extent[owner]
     return owner, first[owner] + np.stack([k // (ex[:, 1] * ex[:, 2]), (k // ex[:, 2]) % ex[:, 1], k % ex[:, 2]], axis=1)
 
@@ -248,7 +244,7 @@ def _rasterized(out, lo, hi, patches, cells, bounds, h: float, enough: float):
         S, R = corners[..., 0:3].astype(np.float64), corners[..., 3:6].astype(np.float64)
         step = np.maximum(bounds[0][4][c_all], bounds[1][4][c_all])
         span = corners[..., 7].astype(np.float64).max(axis=1) + 2 * step  # from -step to the longest + step
-        c, k = _ragged(np.ceil(span / h).astype(np.int64))
+        c, k = ragged.expand(np.ceil(span / h).astype(np.int64))
         ta = -step[c] + k * h
         tb = ta + h
         value = np.minimum(*(_least_on(*(x[c_all][c] for x in b[:4]), ta, tb) for b in bounds))
@@ -291,9 +287,8 @@ def _binned(alpha, beta_min, beta_max, gamma, step, edges):
     bin is t from -step (the cell's largest start step: projection.py sees a point up to a
     footprint behind a ray's start) to 0."""
     out = np.empty((len(alpha), len(edges) - 1), np.float32)  # cells x 34 bins: float32 halves it
-    out[:, 0] = _least_of(alpha, beta_max, gamma, -step, 0.0)
-    for k in range(1, len(edges) - 1):
-        out[:, k] = _least_of(alpha, beta_min, gamma, edges[k], edges[k + 1])
+    for k in range(len(edges) - 1):
+        out[:, k] = _least_on(alpha, beta_min, beta_max, gamma, -step if k == 0 else edges[k], edges[k + 1])
     return out
 
 
@@ -314,12 +309,12 @@ def _cell_bounds(hot, valid, axis: int):
     S, dS, R, dR = (hot[a:b].astype(np.float64) for a, b in ((s0, s1), (ds0, ds1), (r0, r1), (dr0, dr1)))
     alpha, gamma = _least_square(S, dS), _least_square(R, dR)
     # beta(s) = (S + s dS) . (R + s dR) = p + q s + r s^2 on s in [0, 1].
-    p, q, r = _dot(S, R), _dot(S, dR) + _dot(dS, R), _dot(dS, dR)
+    p, q, r = dot(S, R), dot(S, dR) + dot(dS, R), dot(dS, dR)
     with np.errstate(divide="ignore", invalid="ignore"):
         vertex = np.where(r != 0, np.clip(-q / (2 * r), 0.0, 1.0), 0.0)
     values = np.stack([p, p + q + r, p + q * vertex + r * vertex ** 2])
     ok = valid & np.isfinite(values).all(axis=0) & np.isfinite(alpha) & np.isfinite(gamma)
-    step = np.maximum(np.sqrt(_dot(S, S)), np.sqrt(_dot(S + dS, S + dS)))
+    step = np.maximum(np.sqrt(dot(S, S)), np.sqrt(dot(S + dS, S + dS)))
     return (np.where(ok, alpha, np.inf), np.where(ok, values.min(axis=0), 0.0),
             np.where(ok, values.max(axis=0), 0.0), np.where(ok, gamma, 0.0), np.where(ok, step, 0.0))
 
@@ -327,9 +322,9 @@ def _cell_bounds(hot, valid, axis: int):
 def _least_square(x, dx):
     """min over s in [0, 1] of |x + s dx|^2 (vectors (3, n))."""
     with np.errstate(divide="ignore", invalid="ignore"):
-        s = np.clip(np.nan_to_num(-_dot(x, dx) / _dot(dx, dx)), 0.0, 1.0)
+        s = np.clip(np.nan_to_num(-dot(x, dx) / dot(dx, dx)), 0.0, 1.0)
     y = x + s * dx
-    return _dot(y, y)
+    return dot(y, y)
 
 
 def _window_spread(projector, layer, wi, wj):
@@ -384,7 +379,3 @@ def _least_of(alpha, beta, gamma, t0, t1):
         vertex = np.where(gamma > 0, -beta / np.where(gamma > 0, gamma, 1.0), np.where(beta < 0, np.inf, -np.inf))
         t = np.clip(vertex, t0, np.maximum(t0, t1))
         return np.where(np.isinf(t), -np.inf, alpha + t * (2 * beta + gamma * t))
-
-
-def _dot(a, b):
-    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
