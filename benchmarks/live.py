@@ -127,6 +127,22 @@ def _frames(frame, eyes):
     return np.median([o[0] for o in out]), np.median([o[1] for o in out])
 
 
+POLL_S = 0.02  # a viewport redrawn at 50 Hz while it waits for its cell
+
+
+def _settling(view, objects, eye, gpu) -> tuple[float, float]:
+    """A viewport (no waiting) redrawn every POLL_S at ``eye`` until it draws the eye's cell
+    whole: its longest frame's own work (no drawing, no dispatch: a real GPU's CPU cost) and
+    the seconds until then."""
+    path = view.viewport("settling")
+    longest, t = 0.0, time.perf_counter()
+    with _dispatch_skipped(gpu):
+        while not path.settled(eye):
+            longest = max(longest, _timed(lambda: view.items(eye, objects, "settling", wait=False)))
+            time.sleep(POLL_S)
+    return longest, time.perf_counter() - t
+
+
 def _one_size(n: int, dynamic: bool, folder: Path):
     import bpy
 
@@ -182,6 +198,14 @@ def _one_size(n: int, dynamic: bool, folder: Path):
         cold_cell = jumped(other, "viewport", wait=False)[1]
         cache.wait_background()
         jump.close()
+        # A viewport (no waiting) turned on, then crossing into the cell its eye approached.
+        settling = ReflectionView(bpy.context, cache, path=path)
+        first_frame, first_whole = _settling(settling, frame.objects, eyes[0], frame.gpu)
+        for e in eyes[1:]:
+            settling.items(e, frame.objects, "settling", wait=False)
+        cache.wait_background()
+        crossing_frame, crossing_whole = _settling(settling, frame.objects, other, frame.gpu)
+        settling.close()
         triangles = view.static_triangles + sum(len(g.mesh.triangles) for g in view.moving_geometry.values())
         vertices = view.static_vertices + sum(len(g.mesh.positions) for g in view.moving_geometry.values())
         edit = drag = dragged = None
@@ -191,7 +215,9 @@ def _one_size(n: int, dynamic: bool, folder: Path):
             drag = _timed(lambda: view.edit(bpy.context, {"Floor": False}))
             dragged = frame(eyes[1])[1]
         out[path] = dict(setup=setup, first=first, viewport_first=viewport_first, cold_cell=cold_cell, edit=edit,
-                         drag=drag, dragged=dragged, cpu=cpu, total=total, change=change, own=own, uniforms=uniforms,
+                         drag=drag, dragged=dragged, first_frame=first_frame, first_whole=first_whole,
+                         crossing_frame=crossing_frame, crossing_whole=crossing_whole,
+                         cpu=cpu, total=total, change=change, own=own, uniforms=uniforms,
                          two_views=pairs["left", "right"], two_views_shared=pairs["both", "both"],
                          triangles=triangles, vertices=vertices)
         view.close()
@@ -291,6 +317,13 @@ def run():
                         p["first"] * 1000, "ms")
                     row(f"{path} path: a viewport's first frame (draws what is ready)", p["viewport_first"] * 1000, "ms")
                     row(f"{path} path: a viewport jumping into a cell not prepared", p["cold_cell"] * 1000, "ms")
+                    row(f"{path} path: a viewport turned on, its reflections whole after", p["first_whole"], "s")
+                    row(f"{path} path: the same, its longest frame's own work", p["first_frame"] * 1000, "ms", 50,
+                        "issue 13: 50 ms", higher_is_better=False)
+                    row(f"{path} path: a viewport crossing into the cell it approached, whole after", p["crossing_whole"],
+                        "s")
+                    row(f"{path} path: the same, its longest frame's own work", p["crossing_frame"] * 1000, "ms", 50,
+                        "issue 13: 50 ms", higher_is_better=False)
                     if p["edit"] is not None:
                         row(f"{path} path: moving the floor, first update (static -> moving)", p["edit"] * 1000, "ms")
                         row(f"{path} path: moving the floor, each later update", p["drag"] * 1000, "ms")

@@ -122,53 +122,54 @@ def test_objects_added_and_deleted_come_and_go_alone(edit_scene):
     assert _differs(_frame(bpy, cache, view), _frame(bpy, cache, fresh)) < 1e-3
 
 
-def test_an_unprepared_cell_does_not_hold_the_frame(edit_scene):
-    """CPU path, a viewport (no waiting): the first frame draws what is ready; a jump into the
-    next cell keeps drawing the first cell until the new one is planned in the background."""
-    bpy, cache = _open(edit_scene)
-    from addon.blender.view import ReflectionView
-
-    view = ReflectionView(bpy.context, cache, path="CPU")
-    objects = bpy.context.scene.objects
-    here, there = np.array([4.75, 0.0, 0.4]), np.array([5.3, 0.0, 0.4])
-    first = view.items(here, objects, "viewport", wait=False)
+def _drawn_whole(view, cache, eye, objects, frames: int = 200) -> tuple[int, list]:
+    """A viewport's frames at ``eye``, the background's work done between them, until it draws
+    the eye's cell whole: (frames, each frame's count of draw items)."""
     path = view.viewport("viewport")
-    cache.wait_background(120)
-    ready = view.items(here, objects, "viewport", wait=False)
-    assert path._cell.complete and len(ready) >= len(first) and len(ready) > 0
-    jumped = view.items(there, objects, "viewport", wait=False)
-    assert path._cell.key == cache.locate(here).cell  # the old cell stands in
-    assert len(jumped) == len(ready)
-    cache.wait_background(120)
-    view.items(there, objects, "viewport", wait=False)
-    assert path._cell.key == cache.locate(there).cell and path._cell.complete
+    drawn = []
+    for k in range(1, frames + 1):
+        drawn.append(len(view.items(eye, objects, "viewport", wait=False)))
+        if path.settled(eye):
+            return k, drawn
+        cache.wait_background(120)
+    raise AssertionError(f"the cell was not drawn whole in {frames} frames")
 
 
-def test_a_cell_without_its_data_does_not_hold_the_gpu_paths_frame(edit_scene):
-    """GPU path, a viewport: its first frame draws nothing rather than wait for the corners'
-    data; a jump into a cell whose data are not at hand keeps drawing the cell it was in until
-    the background has made them."""
+@pytest.mark.parametrize("path", ["CPU", "GPU"])
+def test_a_cell_change_does_not_hold_the_viewports_frames(edit_scene, path, monkeypatch):
+    """A viewport (no waiting), here with no upload budget (a texture or a piece a frame): its
+    first frame draws nothing rather than wait; a jump into a cell whose data are not at hand
+    keeps drawing the cell it was in, whole, while the background packs the new cell and each
+    frame makes one of its textures; then the viewport draws what a render waiting for the cell
+    draws."""
     bpy, cache = _open(edit_scene)
+    from addon.blender.gpu import textures
+    from addon.blender.render import render_camera
     from addon.blender.view import ReflectionView
     from addon.core.gpu_data import GpuLocations
 
-    view = ReflectionView(bpy.context, cache, path="GPU")
-    if view.path != "GPU":
+    monkeypatch.setattr(textures, "UPLOAD_BUDGET_S", 0.0)
+    view = ReflectionView(bpy.context, cache, path=path)
+    if view.path != path:
         pytest.skip("no compute shaders here")
     objects = bpy.context.scene.objects
     here, there = np.array([4.75, 0.0, 0.4]), np.array([5.3, 0.0, 0.4])
     assert view.items(here, objects, "viewport", wait=False) == [] and view.poll(bpy.context)
-    cache.wait_background(120)
-    ready = view.items(here, objects, "viewport", wait=False)
-    path = view.viewport("viewport")
-    assert len(ready) > 0 and path._cell.key == cache.locate(here).cell
+    frames, drawn = _drawn_whole(view, cache, here, objects)
+    assert frames >= 3 and drawn[-1] > 0  # the data, then a texture a frame
     cache.wait_background(120)  # the neighbours' data, made ahead of the eye: forgotten below
-    view.scene.locations = GpuLocations(cache, cache.resident)
-    jumped = view.items(there, objects, "viewport", wait=False)
-    assert path._cell.key == cache.locate(here).cell and len(jumped) == len(ready)  # the old cell stands in
-    cache.wait_background(120)
-    view.items(there, objects, "viewport", wait=False)
-    assert path._cell.key == cache.locate(there).cell and not view.scene.pending()
+    if path == "GPU":
+        view.scene.locations = GpuLocations(cache, cache.resident)
+    frames, jumped = _drawn_whole(view, cache, there, objects)
+    assert frames >= 3 and all(n == drawn[-1] for n in jumped[:-1])  # the old cell stands in, whole
+    assert not view.scene.pending()
+    camera = bpy.context.scene.camera
+    camera.location = there
+    bpy.context.view_layer.update()
+    settled = render_camera(bpy.context, cache, size=SIZE, view=view, viewport="viewport")
+    fresh = render_camera(bpy.context, cache, size=SIZE, view=ReflectionView(bpy.context, cache, path=path))
+    assert red(settled.colour).sum() > 5
+    assert _differs(settled.colour, fresh.colour) < 1e-3
 
 
 def test_a_moving_object_is_refined_once_over_two_starts(edit_scene, monkeypatch):

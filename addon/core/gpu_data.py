@@ -13,6 +13,8 @@ keeps them):
   the cell centre's own solution with its gradient (SEED_SOLVED: a point starts at the centre's
   answer moved to first order, a Newton step or two from its own), else its closest seed ray
   (SEED_CLOSEST), else nothing (SEED_NONE).
+Per cell and (layer, image) (CellLayer, cell_layers), the 8 corners' maps and seeds stacked for
+one texture each, made in the background before a viewport's eye enters the cell.
 Per frame, the eye's cell (cell_values, gpu_layout.CELL) and the corners' ray-map cameras
 (camera_values, gpu_layout.MAP_CAMERA); per static vertex and corner, its projection
 (corner_projections, gpu_layout.CORNER_PROJECTION).
@@ -24,8 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import morph
-from .gpu_layout import CORNER_PROJECTION, RAY_SEGMENT, SEED_CELL
+from . import morph, projection
+from .gpu_layout import CORNER_PROJECTION, MORPH_PARAMS, RAY_SEGMENT, SEED_CELL
 from .grid import CELL_CORNERS
 from .lru import Lru
 from .patches import PatchTable
@@ -143,13 +145,50 @@ class GpuLocations:
     def _make(self, index: int) -> dict[tuple, GpuLayer]:
         return {g.key: g for g in gpu_layers(self.cache.location(index), self.fine)}
 
-    def has(self, indices) -> bool:
-        """Whether every one of ``indices``' layers is at hand (at() would not wait)."""
-        return all(int(i) in self._done for i in indices)
-
     def prefetch(self, indices):
         """Compute ``indices``' layers on the background thread; returns its future."""
         return self.cache.background(lambda: [self.at(i) for i in indices])
+
+
+@dataclass
+class CellLayer:
+    """What the compute morph reads of one (layer, image) in a cell, packed for its textures."""
+
+    # (8 * bounces * TEXELS_PER_RAY_SEGMENT, W, W, 4): per corner, its path's ray maps, first bounce first
+    maps: np.ndarray
+    # (2 * 8 * G, G, G * TEXELS_PER_SEED_CELL, 4): the corners' coarse seed grids along z, then their fine ones
+    seeds: np.ndarray
+    params: np.ndarray  # MORPH_PARAMS packed with what stays in the cell (the frame sets the rest)
+
+
+def cell_layers(cache, locations: GpuLocations, cell) -> dict[tuple, CellLayer]:
+    """The cell's CellLayers by (layer, image), first bounces first. A corner without a layer
+    (a chart the location does not see) gets a blank map and no seeds: has_layer and has_map
+    tell the shader."""
+    box_lo, box_hi = cache.box
+    fine_lo, fine_hi = locations.fine
+    corners = cell.corners.tolist()
+    per_location = {i: locations.at(i) for i in dict.fromkeys(corners)}
+    keys = sorted({k for d in per_location.values() for k in d}, key=lambda k: (len(k[0]), k))
+    empty_maps = blank_segments(cache.sizes["W"])  # a chart-cut mirror's maps are smaller than the setting
+    empty_seeds = np.zeros((2,) + (SEED_GRID,) * 3 + (SEED_CELL.texels, 4), np.float32)
+    out = {}
+    for key in keys:
+        layer, image = key
+        path = [(layer[:k], 0) for k in range(1, len(layer) + 1)]  # the maps are every image's
+        maps = [per_location[i][k].segments if k in per_location[i] else empty_maps for i in corners for k in path]
+        seeds = [per_location[i][key].seeds if key in per_location[i] else empty_seeds for i in corners]
+        s = np.stack(seeds, axis=1)  # (2, 8, G, G, G, texels, 4) as [grid, corner, z, y, x, k]
+        s = s.reshape(2 * CELL_CORNERS * SEED_GRID, SEED_GRID, SEED_GRID * SEED_CELL.texels, 4)
+        params = MORPH_PARAMS.pack(
+            cell=cell_values(np.zeros((CELL_CORNERS, 3)), cell.weights, np.zeros(3)),
+            camera=camera_values([cache.location(i).rays.cameras[layer[0]] for i in corners]),
+            has_layer=np.array([float(key in per_location[i]) for i in corners]),
+            has_map=np.array([float(path[-1] in per_location[i]) for i in corners]), box_lo=box_lo, box_hi=box_hi,
+            fine_lo=fine_lo, fine_hi=fine_hi, vertex_count=0, bounces=len(layer),
+            trivial_distance=projection.trivial_distance(box_lo, box_hi), agree_angle=0.0, image=image)
+        out[key] = CellLayer(np.concatenate(maps), s, params)
+    return out
 
 
 def cell_values(locations: np.ndarray, weights: np.ndarray, eye) -> dict:

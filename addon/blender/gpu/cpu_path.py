@@ -5,7 +5,8 @@ in numpy every frame and drawn at their virtual points.
 CpuScene holds what every viewport shares; each static object is a part of it (CpuPart: its
 projections per location, its cells planned and uploaded), so that adding, removing or editing
 one object re-does that object only. CpuPath is one viewport's: the cell its eye is in and where
-the eye heads. A cell is planned on the background thread: until every part of it is ready, a
+the eye heads. A cell is planned on the background thread and uploaded by a viewport's frames,
+in pieces within each frame's budget (textures.Budget): until every part of it is ready, a
 viewport that was in another cell draws that one (weighted at its nearest point to the eye), so
 no frame waits for a cell; a part added to the eye's own cell is drawn once it is ready.
 """
@@ -28,16 +29,61 @@ from ...core.gpu_layout import BLEND_PARAMS
 from ...core.subdivision import straddling
 from . import shaders
 from .draw_items import DrawItem, Geometry
-from .textures import array_texture, row_texture
+from .textures import Budget, array_texture, row_texture
 
 _PLANS_KEPT = 4  # cells per part planned (or being planned) and kept: the eyes' and those ahead
 _UPLOADS_KEPT = 2  # cells per part kept on the GPU: those viewports draw
+# A part's cell is uploaded in pieces of this many triangles (~16k vertices, 9 MB of corner
+# projections, ~10 ms on llvmpipe): a frame makes pieces within its textures.Budget.
+PIECE_TRIANGLES = 32768
 
 
 def _bind_blend(corners, maps, params, sh):
     sh.uniform_sampler("corners", corners)
     sh.uniform_sampler("maps", maps)
     sh.uniform_block("blend", params)
+
+
+class _Futures:
+    """Work per cell, made in the background (or here), the ``kept`` latest kept."""
+
+    def __init__(self, submit, kept: int):
+        self._submit = submit  # cache.background
+        self._kept = kept
+        self._items: OrderedDict[tuple, Future] = OrderedDict()
+
+    def get(self, key, work, now: bool = False) -> Future:
+        """The future of ``work()`` for ``key`` (queued unless ``now``: made here unless it is
+        already being made)."""
+        future = self._items.get(key)
+        if future is None or (now and future.cancel()):
+            if now:
+                future = Future()
+                future.set_result(work())
+            else:
+                future = self._submit(work)
+            self._items[key] = future
+            while len(self._items) > self._kept:
+                self._items.popitem(last=False)[1].cancel()
+        self._items.move_to_end(key)
+        return future
+
+    def __contains__(self, key) -> bool:
+        return key in self._items
+
+    def __iter__(self):
+        return iter(list(self._items))
+
+    def pop(self, key):
+        self._items.pop(key, None)
+
+    def busy(self) -> bool:
+        return any(not f.done() for f in self._items.values())
+
+    def clear(self):
+        for future in self._items.values():
+            future.cancel()
+        self._items.clear()
 
 
 @dataclass
@@ -75,61 +121,57 @@ class CpuPart:
         self.owner = geometry.vertex_owner()  # per vertex: projected with it, and drawn with it (the polish)
         self.points = cache.static(geometry.mesh.positions, self.owner)
         self._format = vertex_format
-        self.plans: OrderedDict[tuple, Future] = OrderedDict()
+        self.plans = _Futures(cache.background, _PLANS_KEPT)
         self.uploads: OrderedDict[tuple, list] = OrderedDict()
+        self.made = 0  # cells whose upload was finished
 
     def plan(self, key, corners, now: bool = False) -> Future:
         """The future of the cell's plan (queued on the background thread; ``now``: made here
         unless it is already being made)."""
-        future = self.plans.get(key)
-        if future is None or (now and future.cancel()):
-            if now:
-                future = Future()
-                future.set_result(self._plan(corners))
-            else:
-                self.points.prefetch(corners)
-                future = self.cache.background(self._plan, corners)
-            self.plans[key] = future
-            while len(self.plans) > _PLANS_KEPT:
-                self.plans.popitem(last=False)[1].cancel()
-        self.plans.move_to_end(key)
-        return future
+        if not now and key not in self.plans:
+            self.points.prefetch(corners)  # the corners' projections, queued ahead of the plan
+        return self.plans.get(key, partial(self._plan, corners), now)
 
-    def upload(self, key, plan) -> list:
-        """The cell's pieces on the GPU: (key, corner texture, [(batch, surface)]) per (layer, image)."""
+    def upload(self, key, plan, budget: Budget) -> list | None:
+        """The cell's pieces on the GPU: (key, corner texture, [(batch, surface)]) per piece of
+        the plan, made one after another until all are (returned) or the frame's budget is
+        spent (None: later frames make the rest)."""
         pieces = self.uploads.get(key)
         if pieces is None:
-            pieces = self.uploads[key] = [self._upload(*p) for p in plan]
+            pieces = self.uploads[key] = []
             while len(self.uploads) > _UPLOADS_KEPT:
                 self.uploads.popitem(last=False)
         self.uploads.move_to_end(key)
-        return pieces
+        if len(pieces) == len(plan):
+            return pieces
+        while len(pieces) < len(plan) and budget.more():
+            pieces.append(self._upload(*plan[len(pieces)]))
+        self.made += len(pieces) == len(plan)
+        return pieces if len(pieces) == len(plan) else None
 
     def close(self):
-        for future in self.plans.values():
-            future.cancel()
         self.plans.clear()
         self.uploads.clear()
 
-    def _upload(self, key, texels, keep, used):
+    def _upload(self, key, texels, kept, used):
         m = self.geometry.mesh
         vbo = gpu.types.GPUVertBuf(self._format, len(used))  # row k of the corners texture is vertex used[k]
         for name, values in (("pos", m.positions), ("nor", m.attributes["normal"]), ("uv", m.attributes["uv"]),
                              ("owner", self.owner)):
             vbo.attr_fill(name, np.asarray(values[used], np.float32).reshape(len(used), -1))
-        remap = np.full(len(m.positions), -1, np.int64)
-        remap[used] = np.arange(len(used))
         batches = []
         for g, sl in self.geometry.group_slices():
-            tris = remap[m.triangles[sl][keep[sl]]]
+            a, b = np.searchsorted(kept, [sl.start, sl.stop])
+            tris = np.searchsorted(used, m.triangles[kept[a:b]])  # used is sorted: the rows of the vertices
             if len(tris):
                 ibo = gpu.types.GPUIndexBuf(type="TRIS", seq=tris.astype(np.int32))
                 batches.append((gpu.types.GPUBatch(type="TRIS", buf=vbo, elem=ibo), self.geometry.surfaces[g]))
         return key, row_texture(texels), batches
 
     def _plan(self, corners) -> list[tuple]:
-        """What a cell draws of this part, per (layer, image): (key, corner projections,
-        triangles kept, the vertices they use)."""
+        """What a cell draws of this part, in pieces of at most PIECE_TRIANGLES triangles per
+        (layer, image): (key, corner projections, triangles kept (ascending), the vertices
+        they use)."""
         by_index = {i: self.points.at(i) for i in dict.fromkeys(corners.tolist())}
         locations = self.cache.grid.locations()
         keys = sorted({p.key for ps in by_index.values() for p in ps}, key=lambda k: (len(k[0]), k))
@@ -150,12 +192,12 @@ class CpuPart:
                 if p is not None:
                     seen |= p.valid
                     torn |= straddling(T, np.where(p.valid[:, None], p.pixel, np.nan))
-            keep = seen[T].all(axis=1) & ~torn
-            if keep.any():
-                # The layer's own vertices only: a chart shows a few of the scene's.
-                used = np.unique(T[keep])
+            kept = np.nonzero(seen[T].all(axis=1) & ~torn)[0]
+            for start in range(0, len(kept), PIECE_TRIANGLES):
+                piece = kept[start:start + PIECE_TRIANGLES]
+                used = np.unique(T[piece])  # the piece's own vertices only: a chart shows a few of the scene's
                 plan.append((key, corner_projections([(e, None if p is None else p.take(used)) for e, p in per_corner]),
-                             keep, used))
+                             piece, used))
         return plan
 
 
@@ -175,7 +217,14 @@ class CpuScene:
         self.generation = 0  # changes whenever a part is added or removed
         for key, geometry in static.items():
             self.add_static(key, geometry)
-        self.cells_prepared = 0  # cells uploaded for a part (each a cell change's cost)
+        self.cells_prepared = 0  # cells made whole on the GPU (each a cell change's cost)
+        # Per cell, its corners' first-bounce ray maps (the polish's): packed in the background,
+        # then their textures, made within frames' budgets like the parts' pieces.
+        self._maps = _Futures(cache.background, _PLANS_KEPT)
+        self._map_textures: OrderedDict[tuple, dict] = OrderedDict()  # cell -> layer -> texture, all made
+        self._making_maps: dict[tuple, dict] = {}  # the same of cells whose textures are being made
+        self._blank = None  # the map later bounces bind: they are not polished
+        self._unfinished: set = set()  # cells a viewport is in whose uploads are not all made
 
     def add_static(self, key, geometry: Geometry):
         """Add (or replace) a static part; its cells are planned when an eye needs them."""
@@ -199,20 +248,35 @@ class CpuScene:
         return CpuPath(self)
 
     def planned(self, cell, wait: bool) -> frozenset:
-        """The parts whose plan of the eye's cell is ready, the others' queued (``wait``: every
-        part's, planned here if need be)."""
-        corners = self.cache.grid.corners(cell.cell)
-        return frozenset(key for key, part in self.parts.items() if part.plan(cell.cell, corners, now=wait).done())
+        """The parts ready to draw the eye's cell: their plans made (the others' queued) and
+        uploaded, as far as this frame's textures.Budget goes (``wait``: every
+        part's, planned and uploaded here if need be)."""
+        key = cell.cell
+        corners = self.cache.grid.corners(key)
+        budget = Budget(wait)
+        plans = {name: part.plan(key, corners, now=wait) for name, part in self.parts.items()}
+        if not self._maps_made(key, corners, wait, budget):
+            self._unfinished.add(key)
+            return frozenset()
+        made = sum(part.made for part in self.parts.values())
+        ready = frozenset(name for name, f in plans.items()
+                          if f.done() and self.parts[name].upload(key, f.result(), budget) is not None)
+        if len(ready) < len(self.parts):
+            self._unfinished.add(key)
+        else:
+            self._unfinished.discard(key)
+            self.cells_prepared += sum(part.made for part in self.parts.values()) > made
+        return ready
 
     def cell(self, cell, parts: frozenset) -> CpuCell:
-        """The eye's cell drawing ``parts`` (planned: see planned())."""
-        pieces, uploaded = [], False
+        """The eye's cell drawing ``parts`` (ready: see planned())."""
+        pieces = []
         for part in (part for key, part in self.parts.items() if key in parts):  # in the scene's order
-            uploaded |= cell.cell not in part.uploads
-            pieces += part.upload(cell.cell, part.plans[cell.cell].result())
+            pieces += part.uploads[cell.cell]
         params, fixed, maps = {}, {}, {}
         projectors = [self.cache.location(i) for i in self.cache.grid.corners(cell.cell).tolist()]
         box = self.cache.box
+        first_bounces = self._map_textures.get(cell.cell, {})
         for key, _, _ in pieces:
             if key in params:
                 continue
@@ -222,26 +286,61 @@ class CpuScene:
             fixed[key] = dict(camera=camera_values([q.rays.cameras[layer[0]] for q in projectors]),
                               has_map=np.array([float(layer in q.layers) for q in projectors]),
                               trivial_distance=projection.trivial_distance(*box), image=image, polish=int(len(layer) == 1))
-            if layer not in maps:
-                # Later bounces are not polished: a blank map stands in for the sampler.
-                maps[layer] = array_texture(corner_maps(projectors, layer) if len(layer) == 1 else
-                                            blank_segments(self.cache.sizes["W"]))
-        self.cells_prepared += uploaded
+            if len(layer) > 1 and self._blank is None:
+                self._blank = array_texture(blank_segments(self.cache.sizes["W"]))
+            maps[layer] = first_bounces[layer] if len(layer) == 1 else self._blank
         return CpuCell(cell.cell, self.generation, pieces, parts, len(parts) == len(self.parts), params, fixed, maps)
+
+    def _pack_maps(self, corners) -> dict:
+        """Per first-bounce layer of the cell, its corners' ray maps (gpu_data.corner_maps)."""
+        projectors = [self.cache.location(i) for i in corners.tolist()]
+        layers = sorted({layer for q in projectors for layer in q.layers if len(layer) == 1})
+        return {layer: corner_maps(projectors, layer) for layer in layers}
+
+    def _maps_made(self, key, corners, wait: bool, budget: Budget) -> bool:
+        """Whether the cell's map textures are all made: packed in the background (``wait``:
+        here), then made within the frame's budget."""
+        if key in self._map_textures:
+            self._map_textures.move_to_end(key)
+            return True
+        packed = self._maps.get(key, partial(self._pack_maps, corners), now=wait)
+        if not packed.done():
+            return False
+        made = self._making_maps.setdefault(key, {})
+        for layer, maps in packed.result().items():
+            if layer not in made:
+                if not budget.more():
+                    return False
+                made[layer] = array_texture(maps)
+        self._map_textures[key] = self._making_maps.pop(key)
+        self._maps.pop(key)  # the packed maps let go: made again if the textures are
+        while len(self._map_textures) > _UPLOADS_KEPT:
+            self._map_textures.popitem(last=False)
+        return True
 
     def plan_ahead(self, key):
         """Plan the cell ``key`` (the one an eye heads into) in the background: its corners
-        projected and its triangles sorted out, so that entering it costs only the upload."""
+        projected, its triangles sorted out and its maps packed, so that entering it costs
+        only the uploads."""
         if key is not None:
             corners = self.cache.grid.corners(key)
             for part in self.parts.values():
                 part.plan(key, corners)
+            if key not in self._map_textures:
+                self._maps.get(key, partial(self._pack_maps, corners))
 
     def pending(self) -> bool:
-        """Whether a part's plan of some cell is still being made."""
-        return any(not f.done() for part in self.parts.values() for f in part.plans.values())
+        """Whether a part's plan of some cell is still being made, or a viewport's cell still
+        uploaded."""
+        return bool(self._unfinished) or self._maps.busy() or any(part.plans.busy() for part in self.parts.values())
+
+    def drop(self, key):
+        """No viewport waits for the cell ``key`` any more."""
+        self._unfinished.discard(key)
+        self._making_maps.pop(key, None)
 
     def close(self):
+        self._maps.clear()
         for part in self.parts.values():
             part.close()
 
@@ -253,6 +352,7 @@ class CpuPath:
         self.scene = scene
         self._cell: CpuCell | None = None
         self._last_eye = None
+        self._in = None  # the cell the eye was in (the scene uploads it for this viewport)
 
     def update(self, eye, objects, wait: bool = True) -> list[DrawItem]:
         """What to draw for ``eye``; ``objects`` maps names to objects (moving ones' matrices).
@@ -261,6 +361,9 @@ class CpuPath:
         scene, cache = self.scene, self.scene.cache
         eye = np.asarray(eye, np.float64)
         cell = cache.locate(eye)
+        if self._in not in (None, cell.cell):
+            scene.drop(self._in)
+        self._in = cell.cell
         now = self._cell
         if now is None or now.key != cell.cell or now.generation != scene.generation or not now.complete:
             parts = scene.planned(cell, wait)
@@ -282,6 +385,11 @@ class CpuPath:
             if ob is not None:
                 items += _moving_items(cache, geometry, eye, np.array(ob.matrix_world))
         return items
+
+    def settled(self, eye) -> bool:
+        """Whether this viewport draws the cell of ``eye`` whole (as a render waiting for it would)."""
+        c = self._cell
+        return c is not None and c.key == self.scene.cache.locate(eye).cell and c.complete
 
     def draws(self, key) -> bool:
         """Whether this viewport draws the static part ``key`` now (a cell of an older

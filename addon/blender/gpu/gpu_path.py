@@ -6,14 +6,17 @@ Per frame the CPU only fills a uniform buffer per layer and mesh (gpu_layout.MOR
 eye, the cell's corners and weights) and the object matrices; textures change when an eye
 enters another cell (the corners' ray maps and seed grids: GpuCell) or when a mesh deforms (its
 vertices: GpuMesh). Rigid motion is the model matrix. GpuScene holds what every viewport shares,
-GpuPath is one viewport's (the cell its eye is in). A viewport entering a cell whose corners'
-data are not at hand (a jump: ~3 s of reading and packing on the main thread) keeps drawing
-the cell it was in, weighted at its nearest point to the eye, while the background makes them.
+GpuPath is one viewport's (the cell its eye is in). A viewport entering another cell keeps
+drawing the cell it was in, weighted at its nearest point to the eye, while the background
+packs the new cell's layers (gpu_data.cell_layers; a jump to where no corner's data are at
+hand: ~3 s) and its frames make their textures, textures.UPLOAD_BUDGET_S of each.
 """
 
 from __future__ import annotations
 
 import weakref
+from collections import OrderedDict
+from concurrent.futures import Future
 from dataclasses import dataclass
 from functools import partial
 
@@ -21,13 +24,15 @@ import gpu
 import numpy as np
 from gpu_extras.batch import batch_for_shader
 
-from ...core import projection
-from ...core.gpu_data import SEED_GRID, GpuLocations, agree_angle, blank_segments, camera_values, cell_values
-from ...core.gpu_layout import MESH_TRIANGLE, MESH_VERTEX, MORPH_PARAMS, MORPHED_VERTEX, SEED_CELL
-from ...core.grid import CELL_CORNERS
+from ...core.gpu_data import CellLayer, GpuLocations, agree_angle, cell_layers, cell_values
+from ...core.gpu_layout import MESH_TRIANGLE, MESH_VERTEX, MORPH_PARAMS, MORPHED_VERTEX
 from . import shaders
 from .draw_items import DrawItem, Geometry, as_matrix
-from .textures import array_texture, row_image, row_texture, volume_texture
+from .textures import Budget, array_texture, row_image, row_texture, volume_texture
+
+
+# Cells kept on their way at once: a fast eye passes some by before they are ready.
+CELLS_COMING = 4
 
 
 def _bind_morphed(triangles, morphed, sh):
@@ -37,41 +42,33 @@ def _bind_morphed(triangles, morphed, sh):
 
 @dataclass
 class GpuLayerData:
-    maps: object  # 2D array texture: per corner, the ray maps of the layer's path (RaySegment texels)
-    seeds: object  # 3D texture: per corner, the coarse and fine seed grids (SeedCell records)
+    maps: object  # 2D array texture of CellLayer.maps (RaySegment texels)
+    seeds: object  # 3D texture of CellLayer.seeds (SeedCell records)
     params: np.ndarray  # MORPH_PARAMS packed with what stays in the cell (the frame sets the rest)
 
 
 class GpuCell:
-    """The textures of one cell's 8 corners, per (layer, image), and its uniforms but the frame's."""
+    """The textures of one cell's 8 corners, per (layer, image), made from its packed layers
+    one texture at a time: a viewport makes them over several frames."""
 
-    def __init__(self, cache, locations: GpuLocations, cell):
-        self.key = cell.cell
-        box_lo, box_hi = cache.box
-        fine_lo, fine_hi = locations.fine
-        corners = cell.corners.tolist()
-        per_location = {i: locations.at(i) for i in dict.fromkeys(corners)}
-        self.keys = sorted({k for d in per_location.values() for k in d}, key=lambda k: (len(k[0]), k))
-        empty_maps = blank_segments(cache.sizes["W"])  # a chart-cut mirror's maps are smaller than the setting
-        empty_seeds = np.zeros((2,) + (SEED_GRID,) * 3 + (SEED_CELL.texels, 4), np.float32)
+    def __init__(self, key, layers: dict[tuple, CellLayer]):
+        self.key = key
+        self.keys = list(layers)
         self.data: dict[tuple, GpuLayerData] = {}
-        for key in self.keys:
-            layer, image = key
-            path = [(layer[:k], 0) for k in range(1, len(layer) + 1)]  # first bounce first (every image's maps)
-            maps = [per_location[i][k].segments if k in per_location[i] else empty_maps for i in corners for k in path]
-            seeds = [per_location[i][key].seeds if key in per_location[i] else empty_seeds for i in corners]
-            # Seeds of all corners stacked along z (coarse grids, then fine ones); each cell's
-            # texels side by side along x.
-            s = np.stack(seeds, axis=1)  # (2, 8, G, G, G, texels, 4) as [grid, corner, z, y, x, k]
-            s = s.reshape(2 * CELL_CORNERS * SEED_GRID, SEED_GRID, SEED_GRID * SEED_CELL.texels, 4)
-            params = MORPH_PARAMS.pack(
-                cell=cell_values(np.zeros((CELL_CORNERS, 3)), cell.weights, np.zeros(3)),
-                camera=camera_values([cache.location(i).rays.cameras[layer[0]] for i in corners]),
-                has_layer=np.array([float(key in per_location[i]) for i in corners]),
-                has_map=np.array([float(path[-1] in per_location[i]) for i in corners]), box_lo=box_lo, box_hi=box_hi,
-                fine_lo=fine_lo, fine_hi=fine_hi, vertex_count=0, bounces=len(layer),
-                trivial_distance=projection.trivial_distance(box_lo, box_hi), agree_angle=0.0, image=image)
-            self.data[key] = GpuLayerData(array_texture(np.concatenate(maps)), volume_texture(s), params)
+        self._packed = dict(layers)  # those whose textures are still to make
+        self._maps = None  # the maps' texture of the first of them, made before its seeds'
+
+    def upload(self, budget: Budget) -> bool:
+        """Make textures until all are made (returns True) or the frame's budget is spent."""
+        while self._packed and budget.more():
+            key, layer = next(iter(self._packed.items()))
+            if self._maps is None:
+                self._maps = array_texture(layer.maps)
+                continue
+            self.data[key] = GpuLayerData(self._maps, volume_texture(layer.seeds), layer.params)
+            self._maps = None
+            del self._packed[key]
+        return not self._packed
 
 
 @dataclass
@@ -120,7 +117,9 @@ class GpuScene:
         self._cells = weakref.WeakValueDictionary()  # cell -> GpuCell, while a viewport draws it
         self.cells_prepared = 0  # cells made ready to draw (each a cell change's cost)
         self.prefetched = None  # the future of the latest cell's neighbours' data
-        self._preparing: dict = {}  # cell -> the future of its corners' data, made in the background
+        # Cells on their way, oldest first: the future of their packed layers (made in the
+        # background), then the GpuCell whose textures are being made.
+        self._coming: OrderedDict[tuple, object] = OrderedDict()
         self._params = gpu.types.GPUUniformBuf(gpu.types.Buffer("FLOAT", MORPH_PARAMS.floats,
                                                                 np.zeros(MORPH_PARAMS.floats, np.float32)))
 
@@ -143,36 +142,55 @@ class GpuScene:
         self.moving.pop(name, None)
 
     def pending(self) -> bool:
-        """Whether a cell a viewport waits for is being prepared in the background (a
-        preparation that failed raises here, in the draw that polls)."""
-        for f in [f for f in self._preparing.values() if f.done()]:
-            f.result()
-        self._preparing = {k: f for k, f in self._preparing.items() if not f.done()}
-        return bool(self._preparing)
+        """Whether a cell a viewport waits for is on its way (a packing that failed raises
+        here, in the draw that polls)."""
+        for f in self._coming.values():
+            if isinstance(f, Future) and f.done():
+                f.result()
+        return bool(self._coming)
 
-    def ready(self, cell) -> bool:
-        """Whether the cell can be drawn without waiting: in use, or its corners' data (and
-        their location files, which GpuCell reads too) at hand."""
-        return cell.cell in self._cells or (self.locations.has(cell.corners) and self.cache.has(cell.corners))
+    def cell(self, cell, wait: bool = True) -> GpuCell | None:
+        """The cell's textures. ``wait``: made now if need be; else (a viewport's frame) its
+        layers are packed in the background and their textures made within each frame's
+        textures.UPLOAD_BUDGET_S, None until all are."""
+        key = cell.cell
+        ready = self._cells.get(key)
+        if ready is not None:
+            return ready
+        coming = self._coming.get(key)
+        if coming is None:
+            if wait:
+                coming = GpuCell(key, cell_layers(self.cache, self.locations, cell))
+            else:
+                coming = self.cache.background(cell_layers, self.cache, self.locations, cell)
+            self._coming[key] = coming
+            while len(self._coming) > CELLS_COMING:  # the eye passed them by
+                old = self._coming.popitem(last=False)[1]
+                if isinstance(old, Future):
+                    old.cancel()
+        self._coming.move_to_end(key)
+        if isinstance(coming, Future):
+            if not (wait or coming.done()):
+                return None
+            coming = self._coming[key] = GpuCell(key, coming.result())
+        if not coming.upload(Budget(wait)):
+            return None
+        del self._coming[key]
+        self._cells[key] = coming
+        self.cells_prepared += 1
+        self.prefetched = self.locations.prefetch(self.cache.neighbours(cell))
+        return coming
 
-    def prepare(self, cell):
-        """Make the cell's corners' data in the background (once per cell)."""
-        if cell.cell not in self._preparing:
-            self._preparing[cell.cell] = self.locations.prefetch(dict.fromkeys(cell.corners.tolist()))
-
-    def cell(self, cell) -> GpuCell:
-        ready = self._cells.get(cell.cell)
-        if ready is None:
-            ready = GpuCell(self.cache, self.locations, cell)
-            self._cells[cell.cell] = ready
-            self.cells_prepared += 1
-            self.prefetched = self.locations.prefetch(self.cache.neighbours(cell))
-        return ready
+    def drop(self, key):
+        """Give up a cell on its way (no viewport waits for it any more)."""
+        coming = self._coming.pop(key, None)
+        if isinstance(coming, Future):
+            coming.cancel()
 
     def close(self):
-        for f in [self.prefetched, *self._preparing.values()]:
-            if f is not None:
-                f.cancel()  # the neighbours' or a cell's data, if not started yet
+        for f in [self.prefetched, *self._coming.values()]:
+            if isinstance(f, Future):
+                f.cancel()  # the neighbours' data or a cell's packing, if not started yet
 
     def morph(self, gpu_cell: GpuCell, cell, eye, meshes) -> list[DrawItem]:
         """Dispatch the morph of every (mesh, matrix) for each (layer, image) and return what to draw."""
@@ -211,6 +229,7 @@ class GpuPath:
     def __init__(self, scene: GpuScene):
         self.scene = scene
         self._cell: GpuCell | None = None
+        self._wanted = None  # the cell the eye is in while it is not ready (the drawn one stands in)
 
     def update(self, eye, objects, wait: bool = True) -> list[DrawItem]:
         """What to draw for ``eye``; ``objects`` maps names to objects (moving ones' matrices).
@@ -219,11 +238,16 @@ class GpuPath:
         scene = self.scene
         eye = np.asarray(eye, np.float64)
         cell = scene.cache.locate(eye)
-        if self._cell is None or self._cell.key != cell.cell:
-            if wait or scene.ready(cell):
-                self._cell = scene.cell(cell)
+        want = cell.cell if self._cell is None or self._cell.key != cell.cell else None
+        if self._wanted not in (None, want):
+            scene.drop(self._wanted)  # the eye moved on before that cell was ready
+        self._wanted = None
+        if want is not None:
+            ready = scene.cell(cell, wait)
+            if ready is not None:
+                self._cell = ready
             else:
-                scene.prepare(cell)
+                self._wanted = want
                 if self._cell is None:
                     return []
         meshes = [(gmesh, np.eye(4)) for gmesh in scene.static.values()]
@@ -234,6 +258,10 @@ class GpuPath:
         drawn = self._cell
         where = cell if drawn.key == cell.cell else scene.cache.grid.locate_in(drawn.key, eye)
         return scene.morph(drawn, where, eye, meshes)
+
+    def settled(self, eye) -> bool:
+        """Whether this viewport draws the cell of ``eye`` (as a render waiting for it would)."""
+        return self._cell is not None and self._cell.key == self.scene.cache.locate(eye).cell
 
     def draws(self, key) -> bool:
         return key in self.scene.static

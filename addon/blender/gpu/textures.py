@@ -3,10 +3,38 @@ texture (glsl/rows.glsl), or one array layer per texel of a record."""
 
 from __future__ import annotations
 
+import time
+
 import gpu
 import numpy as np
 
 ROW_WIDTH = 4096
+# A viewport's frame spends this long making a new cell's textures (a step, one texture or one
+# piece of a part, takes up to ~35 ms on llvmpipe, and a frame takes at least one): the frame
+# stays under issue 13's 50 ms and draws the cell it was in until the new one is whole.
+UPLOAD_BUDGET_S = 0.015
+
+
+class Budget:
+    """A frame's time for making a new cell's textures: its first step is always taken (every
+    frame makes progress), a later one only if it would end within UPLOAD_BUDGET_S, were it as
+    long as the longest step so far; ``wait`` (an offscreen render waiting for its cell): no
+    limit."""
+
+    def __init__(self, wait: bool):
+        self._until = None if wait else time.perf_counter() + UPLOAD_BUDGET_S
+        self._started = None  # when the latest step started
+        self._longest = 0.0
+
+    def more(self) -> bool:
+        """Whether to take another step (counted as taken)."""
+        now = time.perf_counter()
+        if self._started is not None:
+            self._longest = max(self._longest, now - self._started)
+            if self._until is not None and now + self._longest > self._until:
+                return False
+        self._started = now
+        return True
 
 
 def _buffer(data: np.ndarray):
