@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 
 from addon.core import (BuildCancelled, BuildSettings, CacheError, CorruptCacheError, Grid, InputError,
-                        MemoryBudgetError, Mesh, StaleCacheError, build_cache, inputs_hash, load_cache, merge_shards)
+                        MemoryBudgetError, Mesh, StaleCacheError, build_cache, inputs_hash, load_cache, merge_shards,
+                        workers)
 from addon.core.cachefile import location_name
 from addon.core.primitives import uv_sphere
 
@@ -168,8 +169,14 @@ def test_the_cell_ahead_of_a_moving_eye():
     assert GRID.ahead(eye, [0.0, 0.0, 0.0]) is None
 
 
-def test_static_points_projected_ahead_in_the_background(tmp_path):
+@pytest.mark.parametrize("sliced", [False, True])
+def test_static_points_projected_ahead_in_the_background(tmp_path, monkeypatch, sliced):
+    """The background's projections (over its helper threads when there are many points:
+    ``sliced``) are those made on demand (over the pool)."""
+    if sliced:
+        monkeypatch.setattr(workers, "PARALLEL_MIN", 1)
     cache = _build(tmp_path / "c")
+    workers.close()  # the helper threads start anew, on first use
     P = _points()
     ahead = cache.static(P)
     futures = ahead.prefetch([3, 4, 4])
@@ -177,9 +184,11 @@ def test_static_points_projected_ahead_in_the_background(tmp_path):
     for f in futures:
         f.result(timeout=60)
     assert ahead.prefetch([3, 4]) == []  # done: nothing to do again
+    assert (workers.WORKERS._helpers is not None) == (sliced and workers._workers() > 1)
     on_demand = cache.static(P)
     for i in (3, 4):
         assert ahead.at(i) is ahead.at(i)  # kept
+        assert [p.key for p in ahead.at(i)] == [q.key for q in on_demand.at(i)]
         for p, q in zip(ahead.at(i), on_demand.at(i)):
             assert np.array_equal(p.valid, q.valid)
             assert np.allclose(p.reflection_point[p.valid], q.reflection_point[q.valid], atol=1e-6)

@@ -122,54 +122,65 @@ def test_objects_added_and_deleted_come_and_go_alone(edit_scene):
     assert _differs(_frame(bpy, cache, view), _frame(bpy, cache, fresh)) < 1e-3
 
 
-def _drawn_whole(view, cache, eye, objects, frames: int = 200) -> tuple[int, list]:
+def _drawn_whole(bpy, view, cache, eye, objects, frames: int = 200) -> tuple[list, list]:
     """A viewport's frames at ``eye``, the background's work done between them, until it draws
-    the eye's cell whole: (frames, each frame's count of draw items)."""
+    the eye's cell whole: each frame's count of draw items and the cell it drew. Until then the
+    view has work left (the overlay redraws)."""
     path = view.viewport("viewport")
-    drawn = []
-    for k in range(1, frames + 1):
+    drawn, cells = [], []
+    for _ in range(frames):
         drawn.append(len(view.items(eye, objects, "viewport", wait=False)))
+        cells.append(None if path._cell is None else path._cell.key)
         if path.settled(eye):
-            return k, drawn
+            return drawn, cells
+        assert view.poll(bpy.context)
         cache.wait_background(120)
     raise AssertionError(f"the cell was not drawn whole in {frames} frames")
 
 
 @pytest.mark.parametrize("path", ["CPU", "GPU"])
 def test_a_cell_change_does_not_hold_the_viewports_frames(edit_scene, path, monkeypatch):
-    """A viewport (no waiting), here with no upload budget (a texture or a piece a frame): its
-    first frame draws nothing rather than wait; a jump into a cell whose data are not at hand
-    keeps drawing the cell it was in, whole, while the background packs the new cell and each
-    frame makes one of its textures; then the viewport draws what a render waiting for the cell
-    draws."""
+    """A viewport (no waiting), here with no upload budget (a texture or a piece a frame) and,
+    on the CPU path, parts cut into pieces of 97 triangles: its first frame draws nothing rather
+    than wait; a jump into a cell whose data are not at hand keeps drawing the cell it was in,
+    whole, while the background packs the new cell and each frame makes one of its textures or
+    pieces; then it draws what a render waiting for the cell draws with whole parts. A viewport
+    closed while it waits leaves no work behind."""
     bpy, cache = _open(edit_scene)
-    from addon.blender.gpu import textures
+    from addon.blender.gpu import cpu_path, textures
     from addon.blender.render import render_camera
     from addon.blender.view import ReflectionView
     from addon.core.gpu_data import GpuLocations
 
-    monkeypatch.setattr(textures, "UPLOAD_BUDGET_S", 0.0)
-    view = ReflectionView(bpy.context, cache, path=path)
-    if view.path != path:
-        pytest.skip("no compute shaders here")
-    objects = bpy.context.scene.objects
     here, there = np.array([4.75, 0.0, 0.4]), np.array([5.3, 0.0, 0.4])
-    assert view.items(here, objects, "viewport", wait=False) == [] and view.poll(bpy.context)
-    frames, drawn = _drawn_whole(view, cache, here, objects)
-    assert frames >= 3 and drawn[-1] > 0  # the data, then a texture a frame
-    cache.wait_background(120)  # the neighbours' data, made ahead of the eye: forgotten below
-    if path == "GPU":
-        view.scene.locations = GpuLocations(cache, cache.resident)
-    frames, jumped = _drawn_whole(view, cache, there, objects)
-    assert frames >= 3 and all(n == drawn[-1] for n in jumped[:-1])  # the old cell stands in, whole
-    assert not view.scene.pending()
     camera = bpy.context.scene.camera
     camera.location = there
     bpy.context.view_layer.update()
-    settled = render_camera(bpy.context, cache, size=SIZE, view=view, viewport="viewport")
+    view = ReflectionView(bpy.context, cache, path=path)
+    if view.path != path:
+        pytest.skip("no compute shaders here")
     fresh = render_camera(bpy.context, cache, size=SIZE, view=ReflectionView(bpy.context, cache, path=path))
+    monkeypatch.setattr(textures, "UPLOAD_BUDGET_S", 0.0)
+    monkeypatch.setattr(cpu_path, "PIECE_TRIANGLES", 97)
+    objects = bpy.context.scene.objects
+    assert view.items(here, objects, "viewport", wait=False) == [] and view.poll(bpy.context)
+    drawn, _ = _drawn_whole(bpy, view, cache, here, objects)
+    assert len(drawn) >= (12 if path == "CPU" else 3) and drawn[-1] > 0  # the data, then a texture or piece a frame
+    cache.wait_background(120)  # the neighbours' data, made ahead of the eye: forgotten below
+    if path == "GPU":
+        view.scene.locations = GpuLocations(cache, cache.resident)
+    jumped, cells = _drawn_whole(bpy, view, cache, there, objects)
+    assert len(jumped) >= 3 and set(cells[:-1]) == {cache.locate(here).cell}  # the old cell stands in,
+    assert set(jumped[:-1]) == {drawn[-1]}  # whole
+    assert not view.scene.pending()
+    settled = render_camera(bpy.context, cache, size=SIZE, view=view, viewport="viewport")
     assert red(settled.colour).sum() > 5
     assert _differs(settled.colour, fresh.colour) < 1e-3
+    closed = ReflectionView(bpy.context, cache, path=path)
+    assert closed.items(here, objects, "viewport", wait=False) == [] and closed.poll(bpy.context)
+    closed.retain(set())
+    cache.wait_background(120)
+    assert not closed.poll(bpy.context)
 
 
 def test_a_moving_object_is_refined_once_over_two_starts(edit_scene, monkeypatch):

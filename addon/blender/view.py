@@ -182,11 +182,13 @@ class ReflectionView:
     def retain(self, keys):
         """Forget the viewports not among ``keys`` (closed regions)."""
         for key in [k for k in self._viewports if k not in keys]:
-            del self._viewports[key]
+            self._viewports.pop(key).close()
 
     def close(self):
-        self.scene.close()
+        for path in self._viewports.values():
+            path.close()
         self._viewports.clear()
+        self.scene.close()
         for future in [*self._refining.values(), self._grids]:
             if future is not None:
                 future.cancel()

@@ -91,10 +91,6 @@ class Cache:
     def locate(self, eye) -> CellLocation:
         return self.grid.locate(eye)
 
-    def has(self, indices) -> bool:
-        """Whether every one of the locations ``indices`` is loaded (location() would not read)."""
-        return all(int(i) in self._loaded for i in indices)
-
     def location(self, index: int) -> LocationProjector:
         """The projector of one sampling location (loaded from disk on first use)."""
         return self._loaded.get(int(index), self._read)
@@ -164,7 +160,7 @@ class Cache:
                 out.append(projections)
             return out
 
-        return _in_parallel(chunk, np.arange(len(points)))
+        return _joined(WORKERS.split(chunk, np.arange(len(points))))
 
     def morph(self, points, eye, min_weight: float = morph.MIN_WEIGHT) -> list[Projection]:
         """The reflections of (moving) points seen from ``eye``: projected at the eye's cell's
@@ -224,8 +220,8 @@ class StaticPoints:
         return [f for f in futures if f is not None]
 
     def _compute(self, index: int, parallel: bool) -> list[Projection]:
-        """``parallel``: over the worker threads (on demand) or on the calling one (in the
-        background, leaving the workers to the frame)."""
+        """``parallel``: over the worker threads (on demand) or from the background thread,
+        over its helpers (leaving the workers to the frame)."""
         try:
             projector = self.cache.location(index)
             with self._lock:
@@ -236,7 +232,7 @@ class StaticPoints:
                 return projector.project(self.points[sel], guesses, None if self.owner is None else self.owner[sel])
 
             everything = np.arange(len(self.points))
-            projections = _in_parallel(chunk, everything) if parallel else chunk(everything)
+            projections = _joined(WORKERS.split(chunk, everything) if parallel else WORKERS.beside(chunk, everything))
             with self._lock:
                 morph.remember(self._known, projections)
                 projections = [p.compact() for p in projections]  # a layer shows a few of the points
@@ -263,10 +259,8 @@ def _shown(projections: list[Projection]) -> list[Projection]:
     return [p for p in projections if p.image == 0 or p.valid.any()]
 
 
-def _in_parallel(fn, items: np.ndarray):
-    """``fn(items)`` computed on slices of ``items`` in threads; its (nested) lists of
-    Projections joined back."""
-    parts = WORKERS.split(fn, items)
+def _joined(parts: list):
+    """One computation's per-slice results (nested lists of Projections) joined back."""
     return parts[0] if len(parts) == 1 else _join(parts)
 
 

@@ -1,7 +1,8 @@
 """The engine's threads, owned in one place: a pool that splits big numpy and Embree work over
 the cores (both release the GIL, so threads scale), and one background thread that loads and
-projects ahead of the eye. Created on first use; ``close()`` ends them (the add-on calls it on
-unregister), and a later use starts them again."""
+projects ahead of the eye, with helper threads of its own to split its work over the cores.
+Created on first use; ``close()`` ends them (the add-on calls it on unregister), and a later
+use starts them again."""
 
 from __future__ import annotations
 
@@ -20,6 +21,7 @@ class Workers:
     def __init__(self):
         self._pool: ThreadPoolExecutor | None = None
         self._background: ThreadPoolExecutor | None = None
+        self._helpers: ThreadPoolExecutor | None = None
         self._lock = threading.Lock()
 
     def background(self, fn, *args) -> Future:
@@ -37,6 +39,19 @@ class Workers:
             return [fn(items)]
         return list(self._threads().map(fn, np.array_split(items, workers)))
 
+    def beside(self, fn, items: np.ndarray) -> list:
+        """As split, for the background thread: on it and helper threads of its own, so that
+        the pool stays free for the frame (a frame's split does not queue behind it)."""
+        helpers = _workers() - 1
+        if len(items) < PARALLEL_MIN or helpers == 0:
+            return [fn(items)]
+        first, *rest = np.array_split(items, helpers + 1)
+        with self._lock:
+            if self._helpers is None:
+                self._helpers = ThreadPoolExecutor(max_workers=helpers, thread_name_prefix="reflmorph-helper")
+            futures = [self._helpers.submit(fn, part) for part in rest]
+        return [fn(first)] + [f.result() for f in futures]
+
     def each(self, fn, items) -> list:
         """``fn`` of each of a few big ``items`` (each a task of its own), in threads. ``fn``
         must not use the pool itself (split or each): the pool is bounded and would deadlock."""
@@ -53,7 +68,8 @@ class Workers:
     def close(self):
         """Cancel what is queued, let what runs finish, and end the threads."""
         with self._lock:
-            pools, self._pool, self._background = (self._pool, self._background), None, None
+            pools = self._pool, self._background, self._helpers
+            self._pool = self._background = self._helpers = None
         for pool in pools:
             if pool is not None:
                 pool.shutdown(wait=True, cancel_futures=True)

@@ -30,6 +30,7 @@ from ...core.subdivision import straddling
 from . import shaders
 from .draw_items import DrawItem, Geometry
 from .textures import Budget, array_texture, row_texture
+from .waiters import Waiters
 
 _PLANS_KEPT = 4  # cells per part planned (or being planned) and kept: the eyes' and those ahead
 _UPLOADS_KEPT = 2  # cells per part kept on the GPU: those viewports draw
@@ -88,9 +89,10 @@ class _Futures:
 
 @dataclass
 class CpuCell:
-    """One cell's static draw data on the GPU: per part and (layer, image) the corner
-    projections and the kept triangles' batches; per key one blend uniform buffer, what it
-    holds for the whole cell, and the corners' ray maps of the layer (the polish's)."""
+    """One cell's static draw data on the GPU: per piece of a part (a (layer, image)'s kept
+    triangles, PIECE_TRIANGLES at most) the corner projections and the triangles' batches; per
+    key one blend uniform buffer, what it holds for the whole cell, and the corners' ray maps
+    of the layer (the polish's)."""
 
     key: tuple
     generation: int  # of the scene's parts it was made from
@@ -123,6 +125,7 @@ class CpuPart:
         self._format = vertex_format
         self.plans = _Futures(cache.background, _PLANS_KEPT)
         self.uploads: OrderedDict[tuple, list] = OrderedDict()
+        self._partial: set = set()  # cells whose pieces are not all uploaded yet
         self.made = 0  # cells whose upload was finished
 
     def plan(self, key, corners, now: bool = False) -> Future:
@@ -139,19 +142,30 @@ class CpuPart:
         pieces = self.uploads.get(key)
         if pieces is None:
             pieces = self.uploads[key] = []
-            while len(self.uploads) > _UPLOADS_KEPT:
-                self.uploads.popitem(last=False)
+            self._partial.add(key)
+            whole = [k for k in self.uploads if k not in self._partial]  # a half-made one is a viewport's progress
+            for old in whole[:max(len(whole) - _UPLOADS_KEPT, 0)]:
+                del self.uploads[old]
         self.uploads.move_to_end(key)
-        if len(pieces) == len(plan):
-            return pieces
         while len(pieces) < len(plan) and budget.more():
             pieces.append(self._upload(*plan[len(pieces)]))
-        self.made += len(pieces) == len(plan)
-        return pieces if len(pieces) == len(plan) else None
+        if len(pieces) < len(plan):
+            return None
+        if key in self._partial:
+            self._partial.discard(key)
+            self.made += 1
+        return pieces
+
+    def forget(self, key):
+        """Give up the cell's uploads if they are half made (no viewport waits for them)."""
+        if key in self._partial:
+            self._partial.discard(key)
+            del self.uploads[key]
 
     def close(self):
         self.plans.clear()
         self.uploads.clear()
+        self._partial.clear()
 
     def _upload(self, key, texels, kept, used):
         m = self.geometry.mesh
@@ -224,7 +238,7 @@ class CpuScene:
         self._map_textures: OrderedDict[tuple, dict] = OrderedDict()  # cell -> layer -> texture, all made
         self._making_maps: dict[tuple, dict] = {}  # the same of cells whose textures are being made
         self._blank = None  # the map later bounces bind: they are not polished
-        self._unfinished: set = set()  # cells a viewport is in whose uploads are not all made
+        self._waiters = Waiters()  # of the cells whose uploads are not all made
 
     def add_static(self, key, geometry: Geometry):
         """Add (or replace) a static part; its cells are planned when an eye needs them."""
@@ -247,24 +261,22 @@ class CpuScene:
     def path(self) -> "CpuPath":
         return CpuPath(self)
 
-    def planned(self, cell, wait: bool) -> frozenset:
+    def planned(self, cell, wait: bool, who=None) -> frozenset:
         """The parts ready to draw the eye's cell: their plans made (the others' queued) and
-        uploaded, as far as this frame's textures.Budget goes (``wait``: every
-        part's, planned and uploaded here if need be)."""
+        uploaded, as far as the frame's textures.Budget goes, for the viewport ``who``
+        (``wait``: every part's, planned and uploaded now)."""
         key = cell.cell
         corners = self.cache.grid.corners(key)
         budget = Budget(wait)
         plans = {name: part.plan(key, corners, now=wait) for name, part in self.parts.items()}
-        if not self._maps_made(key, corners, wait, budget):
-            self._unfinished.add(key)
-            return frozenset()
-        made = sum(part.made for part in self.parts.values())
-        ready = frozenset(name for name, f in plans.items()
-                          if f.done() and self.parts[name].upload(key, f.result(), budget) is not None)
+        ready, made = frozenset(), sum(part.made for part in self.parts.values())
+        if self._maps_made(key, corners, wait, budget):
+            ready = frozenset(name for name, f in plans.items() if (wait or f.done())
+                              and self.parts[name].upload(key, f.result(), budget) is not None)
         if len(ready) < len(self.parts):
-            self._unfinished.add(key)
+            self._waiters.add(key, who)
         else:
-            self._unfinished.discard(key)
+            self._waiters.served(key)
             self.cells_prepared += sum(part.made for part in self.parts.values()) > made
         return ready
 
@@ -304,7 +316,7 @@ class CpuScene:
             self._map_textures.move_to_end(key)
             return True
         packed = self._maps.get(key, partial(self._pack_maps, corners), now=wait)
-        if not packed.done():
+        if not (wait or packed.done()):
             return False
         made = self._making_maps.setdefault(key, {})
         for layer, maps in packed.result().items():
@@ -332,12 +344,15 @@ class CpuScene:
     def pending(self) -> bool:
         """Whether a part's plan of some cell is still being made, or a viewport's cell still
         uploaded."""
-        return bool(self._unfinished) or self._maps.busy() or any(part.plans.busy() for part in self.parts.values())
+        return bool(self._waiters) or self._maps.busy() or any(part.plans.busy() for part in self.parts.values())
 
-    def drop(self, key):
-        """No viewport waits for the cell ``key`` any more."""
-        self._unfinished.discard(key)
-        self._making_maps.pop(key, None)
+    def drop(self, key, who):
+        """The viewport ``who`` waits for the cell no more: its half-made uploads are given up
+        if no other one does."""
+        if self._waiters.leave(key, who):
+            self._making_maps.pop(key, None)
+            for part in self.parts.values():
+                part.forget(key)
 
     def close(self):
         self._maps.clear()
@@ -362,11 +377,11 @@ class CpuPath:
         eye = np.asarray(eye, np.float64)
         cell = cache.locate(eye)
         if self._in not in (None, cell.cell):
-            scene.drop(self._in)
+            scene.drop(self._in, self)
         self._in = cell.cell
         now = self._cell
         if now is None or now.key != cell.cell or now.generation != scene.generation or not now.complete:
-            parts = scene.planned(cell, wait)
+            parts = scene.planned(cell, wait, self)
             stale = now is None or now.generation != scene.generation
             # Made anew only when it draws more than the cell drawn so far: another cell, not
             # yet whole, leaves the one drawn so far standing in.
@@ -385,6 +400,12 @@ class CpuPath:
             if ob is not None:
                 items += _moving_items(cache, geometry, eye, np.array(ob.matrix_world))
         return items
+
+    def close(self):
+        """The viewport is closed: it waits for no cell."""
+        if self._in is not None:
+            self.scene.drop(self._in, self)
+            self._in = None
 
     def settled(self, eye) -> bool:
         """Whether this viewport draws the cell of ``eye`` whole (as a render waiting for it would)."""

@@ -15,7 +15,6 @@ hand: ~3 s) and its frames make their textures, textures.UPLOAD_BUDGET_S of each
 from __future__ import annotations
 
 import weakref
-from collections import OrderedDict
 from concurrent.futures import Future
 from dataclasses import dataclass
 from functools import partial
@@ -29,10 +28,7 @@ from ...core.gpu_layout import MESH_TRIANGLE, MESH_VERTEX, MORPH_PARAMS, MORPHED
 from . import shaders
 from .draw_items import DrawItem, Geometry, as_matrix
 from .textures import Budget, array_texture, row_image, row_texture, volume_texture
-
-
-# Cells kept on their way at once: a fast eye passes some by before they are ready.
-CELLS_COMING = 4
+from .waiters import Waiters
 
 
 def _bind_morphed(triangles, morphed, sh):
@@ -117,9 +113,10 @@ class GpuScene:
         self._cells = weakref.WeakValueDictionary()  # cell -> GpuCell, while a viewport draws it
         self.cells_prepared = 0  # cells made ready to draw (each a cell change's cost)
         self.prefetched = None  # the future of the latest cell's neighbours' data
-        # Cells on their way, oldest first: the future of their packed layers (made in the
-        # background), then the GpuCell whose textures are being made.
-        self._coming: OrderedDict[tuple, object] = OrderedDict()
+        # Cells on their way while a viewport waits for them: the future of their packed
+        # layers (made in the background), then the GpuCell whose textures are being made.
+        self._coming: dict[tuple, Future | GpuCell] = {}
+        self._waiters = Waiters()
         self._params = gpu.types.GPUUniformBuf(gpu.types.Buffer("FLOAT", MORPH_PARAMS.floats,
                                                                 np.zeros(MORPH_PARAMS.floats, np.float32)))
 
@@ -149,43 +146,39 @@ class GpuScene:
                 f.result()
         return bool(self._coming)
 
-    def cell(self, cell, wait: bool = True) -> GpuCell | None:
-        """The cell's textures. ``wait``: made now if need be; else (a viewport's frame) its
-        layers are packed in the background and their textures made within each frame's
-        textures.UPLOAD_BUDGET_S, None until all are."""
+    def cell(self, cell, wait: bool = True, who=None) -> GpuCell | None:
+        """The cell's textures. ``wait``: made now if need be; else (the frame of the viewport
+        ``who``) its layers are packed in the background and their textures made within each
+        frame's textures.Budget, None until all are."""
         key = cell.cell
         ready = self._cells.get(key)
         if ready is not None:
             return ready
         coming = self._coming.get(key)
         if coming is None:
-            if wait:
-                coming = GpuCell(key, cell_layers(self.cache, self.locations, cell))
-            else:
-                coming = self.cache.background(cell_layers, self.cache, self.locations, cell)
-            self._coming[key] = coming
-            while len(self._coming) > CELLS_COMING:  # the eye passed them by
-                old = self._coming.popitem(last=False)[1]
-                if isinstance(old, Future):
-                    old.cancel()
-        self._coming.move_to_end(key)
+            coming = self._coming[key] = (GpuCell(key, cell_layers(self.cache, self.locations, cell)) if wait else
+                                          self.cache.background(cell_layers, self.cache, self.locations, cell))
         if isinstance(coming, Future):
             if not (wait or coming.done()):
+                self._waiters.add(key, who)
                 return None
             coming = self._coming[key] = GpuCell(key, coming.result())
         if not coming.upload(Budget(wait)):
+            self._waiters.add(key, who)
             return None
         del self._coming[key]
+        self._waiters.served(key)
         self._cells[key] = coming
         self.cells_prepared += 1
         self.prefetched = self.locations.prefetch(self.cache.neighbours(cell))
         return coming
 
-    def drop(self, key):
-        """Give up a cell on its way (no viewport waits for it any more)."""
-        coming = self._coming.pop(key, None)
-        if isinstance(coming, Future):
-            coming.cancel()
+    def drop(self, key, who):
+        """The viewport ``who`` waits for the cell no more: given up if no other one does."""
+        if self._waiters.leave(key, who):
+            coming = self._coming.pop(key, None)
+            if isinstance(coming, Future):
+                coming.cancel()
 
     def close(self):
         for f in [self.prefetched, *self._coming.values()]:
@@ -240,10 +233,10 @@ class GpuPath:
         cell = scene.cache.locate(eye)
         want = cell.cell if self._cell is None or self._cell.key != cell.cell else None
         if self._wanted not in (None, want):
-            scene.drop(self._wanted)  # the eye moved on before that cell was ready
+            scene.drop(self._wanted, self)  # the eye moved on before that cell was ready
         self._wanted = None
         if want is not None:
-            ready = scene.cell(cell, wait)
+            ready = scene.cell(cell, wait, self)
             if ready is not None:
                 self._cell = ready
             else:
@@ -258,6 +251,12 @@ class GpuPath:
         drawn = self._cell
         where = cell if drawn.key == cell.cell else scene.cache.grid.locate_in(drawn.key, eye)
         return scene.morph(drawn, where, eye, meshes)
+
+    def close(self):
+        """The viewport is closed: it waits for no cell."""
+        if self._wanted is not None:
+            self.scene.drop(self._wanted, self)
+            self._wanted = None
 
     def settled(self, eye) -> bool:
         """Whether this viewport draws the cell of ``eye`` (as a render waiting for it would)."""
