@@ -125,16 +125,18 @@ def test_objects_added_and_deleted_come_and_go_alone(edit_scene):
 def _drawn_whole(bpy, view, cache, eye, objects, frames: int = 200) -> tuple[list, list]:
     """A viewport's frames at ``eye``, the background's work done between them, until it draws
     the eye's cell whole: each frame's count of draw items and the cell it drew. Until then the
-    view has work left (the overlay redraws)."""
+    view has work left (the overlay redraws), and some frames its uploads (it redraws at once)."""
     path = view.viewport("viewport")
-    drawn, cells = [], []
+    drawn, cells, uploading = [], [], []
     for _ in range(frames):
         drawn.append(len(view.items(eye, objects, "viewport", wait=False)))
         cells.append(None if path._cell is None else path._cell.key)
         if path.settled(eye):
+            assert any(uploading) and not view.uploading()  # the overlay redrew at once meanwhile
             return drawn, cells
         assert view.poll(bpy.context)
         cache.wait_background(120)
+        uploading.append(view.uploading())
     raise AssertionError(f"the cell was not drawn whole in {frames} frames")
 
 

@@ -93,7 +93,8 @@ def _draw():
         s.view.draw(np.array(rv3d.perspective_matrix), (region.width, region.height), eye, ctx.scene.objects,
                     viewport=region.as_pointer(), wait=False)
         if s.view.poll(ctx) and not bpy.app.timers.is_registered(_redraw_later):
-            bpy.app.timers.register(_redraw_later, first_interval=POLL_SECONDS)
+            later = UPLOAD_SECONDS if s.view.uploading() else POLL_SECONDS
+            bpy.app.timers.register(_redraw_later, first_interval=later)
     except Exception as e:  # a draw callback must never spam: report once, then switch off
         traceback.print_exc()
         s.paused = f"{type(e).__name__}: {e}"
@@ -113,8 +114,10 @@ def _stop_paused():
         stop(None, _session.paused)
 
 
-# While work remains in the background (refinements, cells, an edit settling), redraw this often.
+# While work remains in the background (refinements, cells, an edit settling), redraw this often;
+# while a cell's uploads are under way (a budget's worth a frame), at once.
 POLL_SECONDS = 0.1
+UPLOAD_SECONDS = 0.0
 
 
 def _redraw_later():

@@ -320,6 +320,10 @@ class ReflectionView:
                     self.scene.remove_moving(name)
         return bool(self._refining or self._edited or self.scene.pending())
 
+    def uploading(self) -> bool:
+        """Whether a cell's uploads are under way (made a budget's worth a frame: redraw soon)."""
+        return self.scene.uploading()
+
     def items(self, eye, objects, viewport=None, wait: bool = True) -> list:
         """Draw items for ``eye`` in ``viewport``; ``objects`` maps names to objects (for
         moving ones' matrices). ``wait``: see CpuPath.update."""

@@ -156,6 +156,10 @@ class CpuPart:
             self.made += 1
         return pieces
 
+    @property
+    def uploading(self) -> bool:
+        return bool(self._partial)
+
     def forget(self, key):
         """Give up the cell's uploads if they are half made (no viewport waits for them)."""
         if key in self._partial:
@@ -345,6 +349,10 @@ class CpuScene:
         """Whether a part's plan of some cell is still being made, or a viewport's cell still
         uploaded."""
         return bool(self._waiters) or self._maps.busy() or any(part.plans.busy() for part in self.parts.values())
+
+    def uploading(self) -> bool:
+        """Whether a cell's uploads are half made: the next frame goes on with them."""
+        return bool(self._making_maps) or any(part.uploading for part in self.parts.values())
 
     def drop(self, key, who):
         """The viewport ``who`` waits for the cell no more: its half-made uploads are given up

@@ -173,6 +173,10 @@ class GpuScene:
         self.prefetched = self.locations.prefetch(self.cache.neighbours(cell))
         return coming
 
+    def uploading(self) -> bool:
+        """Whether a cell's textures can be made now: the next frame goes on with them."""
+        return any(not isinstance(c, Future) or c.done() for c in self._coming.values())
+
     def drop(self, key, who):
         """The viewport ``who`` waits for the cell no more: given up if no other one does."""
         if self._waiters.leave(key, who):
