@@ -129,9 +129,12 @@ class ReflectionView:
         """__init__'s geometry: portals and objects refined on the pool, the draw path made."""
         # The reflectors themselves, as seen in reflections: portals onto the next bounce, chart by
         # chart; refined on the pool beside the objects, and always waited for (drawn from the start).
+        # Only a layer of two bounces or more shows one: without any, they are left as they are.
         portals = Geometry(_portals(pieces), [Surface(portal=int(k)) for k in charts.portal_ids(pieces)])
-        refining_portals = self._pool.submit(self.refinements.get, portals.mesh, len(portals.surfaces),
-                                             portals.vertex_owner())
+        refining_portals = None
+        if max(map(len, self.cache.layers), default=0) > 1:
+            refining_portals = self._pool.submit(self.refinements.get, portals.mesh, len(portals.surfaces),
+                                                 portals.vertex_owner())
         self.static: dict = {}  # part key -> Geometry drawn as static
         self.refined: dict[str, Refined] = {}  # static object -> what its refinement did
         self._matrices: dict[str, np.ndarray] = {}  # static object -> its matrix_world when refined
@@ -146,7 +149,8 @@ class ReflectionView:
                                 if ob.reflmorph.dynamic}
         for ob in _nearest_first(statics, depsgraph, self.cache.reflector_box):
             self._refining[ob.name] = self._refine(ob, depsgraph)
-        self.static[PORTALS] = Geometry(refining_portals.result().mesh, portals.surfaces)
+        self.static[PORTALS] = Geometry(portals.mesh if refining_portals is None else refining_portals.result().mesh,
+                                        portals.surfaces)
         if wait:
             for name, future in self._refining.items():
                 self._adopt(name, future.result())
