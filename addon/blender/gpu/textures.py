@@ -1,5 +1,6 @@
 """Records (core.gpu_layout) as textures, and read back: ROW_WIDTH texels a row in a 2D
-texture (glsl/rows.glsl), or one array layer per texel of a record."""
+texture (glsl/rows.glsl), or one array layer per texel of a record; and a viewport frame's
+budget for making a new cell's textures (Budget)."""
 
 from __future__ import annotations
 
