@@ -58,6 +58,10 @@ SPECIAL = 0.25
 # Voxel marks (or seed and voxel pairs) made at a time: memory stays ~100 MB where a shallow
 # leaf meets thousands of voxels or a caustic's fanning rays cross many.
 PAIRS = 1_000_000
+# Probes whose bounds are made at once: each holds its per-cell bins and voxel marks while it
+# runs (the bowl's whole build peaked at 2.3 GB with two at once, on 2 cores), so the peak does
+# not grow with the cores.
+PROBES_AT_ONCE = 2
 # Rows of PatchTable.hot: per axis of the map, the derivative's value at the cell's near edge
 # and its change across the cell, for S then R (patches.py: X = a + b u + c v + d u v).
 _AXES = (((3, 6), (9, 12), (15, 18), (21, 24)),  # d/du = b + d v
@@ -81,7 +85,7 @@ class Spacing:
         work where rays fan out."""
         lo, hi = (np.asarray(b, np.float64) for b in box)
         per_probe = WORKERS.each(lambda projector: _location_least(projector, lo, hi, -(-stride // 2), enough),
-                                 projectors)
+                                 projectors, at_once=PROBES_AT_ONCE)
         least = np.minimum.reduce(per_probe) if per_probe else np.full((RESOLUTION,) * 3, np.inf)
         return cls(lo, hi, (SAFETY * least).astype(np.float32))
 

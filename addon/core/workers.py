@@ -52,12 +52,15 @@ class Workers:
             futures = [self._helpers.submit(fn, part) for part in rest]
         return [fn(first)] + [f.result() for f in futures]
 
-    def each(self, fn, items) -> list:
-        """``fn`` of each of a few big ``items`` (each a task of its own), in threads. ``fn``
-        must not use the pool itself (split or each): the pool is bounded and would deadlock."""
+    def each(self, fn, items, at_once: int | None = None) -> list:
+        """``fn`` of each of a few big ``items`` (each a task of its own), in threads, at most
+        ``at_once`` at a time (what their working memory allows). ``fn`` must not use the pool
+        itself (split or each): the pool is bounded and would deadlock."""
+        items = list(items)
         if _workers() == 1 or len(items) < 2:
             return [fn(item) for item in items]
-        return list(self._threads().map(fn, items))
+        step = at_once or len(items)
+        return [out for k in range(0, len(items), step) for out in self._threads().map(fn, items[k:k + step])]
 
     def _threads(self) -> ThreadPoolExecutor:
         with self._lock:
