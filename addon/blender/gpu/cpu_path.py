@@ -87,6 +87,55 @@ class _Futures:
         self._items.clear()
 
 
+class _Made:
+    """Per cell, what is made one step at a time within frames' budgets (a part's pieces, the
+    maps' textures): whole cells, the ``kept`` latest kept; half-made ones until forgotten (a
+    viewport's progress is never evicted for another's)."""
+
+    def __init__(self, kept: int):
+        self._kept = kept
+        self._items: OrderedDict[tuple, list] = OrderedDict()
+        self._partial: set = set()  # cells not all made yet
+        self.finished = 0  # cells made whole
+
+    def get(self, key, todo: list, make, budget: Budget) -> list | None:
+        """``make`` of each of ``todo`` for the cell, those not made yet made one after another
+        while the budget lasts: all of them, or None (later frames make the rest)."""
+        done = self._items.get(key)
+        if done is None:
+            done = self._items[key] = []
+            self._partial.add(key)
+            whole = [k for k in self._items if k not in self._partial]
+            for old in whole[:max(len(whole) - self._kept, 0)]:
+                del self._items[old]
+        self._items.move_to_end(key)
+        while len(done) < len(todo) and budget.more():
+            done.append(make(todo[len(done)]))
+        if len(done) < len(todo):
+            return None
+        if key in self._partial:
+            self._partial.discard(key)
+            self.finished += 1
+        return done
+
+    def whole(self, key) -> list | None:
+        return None if key in self._partial else self._items.get(key)
+
+    def forget(self, key):
+        """Give up the cell if it is half made (no viewport waits for it)."""
+        if key in self._partial:
+            self._partial.discard(key)
+            del self._items[key]
+
+    @property
+    def busy(self) -> bool:
+        return bool(self._partial)
+
+    def clear(self):
+        self._items.clear()
+        self._partial.clear()
+
+
 @dataclass
 class CpuCell:
     """One cell's static draw data on the GPU: per piece of a part (a (layer, image)'s kept
@@ -124,9 +173,7 @@ class CpuPart:
         self.points = cache.static(geometry.mesh.positions, self.owner)
         self._format = vertex_format
         self.plans = _Futures(cache.background, _PLANS_KEPT)
-        self.uploads: OrderedDict[tuple, list] = OrderedDict()
-        self._partial: set = set()  # cells whose pieces are not all uploaded yet
-        self.made = 0  # cells whose upload was finished
+        self.uploads = _Made(_UPLOADS_KEPT)  # per cell, its pieces on the GPU
 
     def plan(self, key, corners, now: bool = False) -> Future:
         """The future of the cell's plan (queued on the background thread; ``now``: made here
@@ -139,37 +186,11 @@ class CpuPart:
         """The cell's pieces on the GPU: (key, corner texture, [(batch, surface)]) per piece of
         the plan, made one after another until all are (returned) or the frame's budget is
         spent (None: later frames make the rest)."""
-        pieces = self.uploads.get(key)
-        if pieces is None:
-            pieces = self.uploads[key] = []
-            self._partial.add(key)
-            whole = [k for k in self.uploads if k not in self._partial]  # a half-made one is a viewport's progress
-            for old in whole[:max(len(whole) - _UPLOADS_KEPT, 0)]:
-                del self.uploads[old]
-        self.uploads.move_to_end(key)
-        while len(pieces) < len(plan) and budget.more():
-            pieces.append(self._upload(*plan[len(pieces)]))
-        if len(pieces) < len(plan):
-            return None
-        if key in self._partial:
-            self._partial.discard(key)
-            self.made += 1
-        return pieces
-
-    @property
-    def uploading(self) -> bool:
-        return bool(self._partial)
-
-    def forget(self, key):
-        """Give up the cell's uploads if they are half made (no viewport waits for them)."""
-        if key in self._partial:
-            self._partial.discard(key)
-            del self.uploads[key]
+        return self.uploads.get(key, plan, lambda piece: self._upload(*piece), budget)
 
     def close(self):
         self.plans.clear()
         self.uploads.clear()
-        self._partial.clear()
 
     def _upload(self, key, texels, kept, used):
         m = self.geometry.mesh
@@ -239,8 +260,7 @@ class CpuScene:
         # Per cell, its corners' first-bounce ray maps (the polish's): packed in the background,
         # then their textures, made within frames' budgets like the parts' pieces.
         self._maps = _Futures(cache.background, _PLANS_KEPT)
-        self._map_textures: OrderedDict[tuple, dict] = OrderedDict()  # cell -> layer -> texture, all made
-        self._making_maps: dict[tuple, dict] = {}  # the same of cells whose textures are being made
+        self._map_textures = _Made(_UPLOADS_KEPT)  # per cell, (layer, texture) of each map
         self._blank = None  # the map later bounces bind: they are not polished
         self._waiters = Waiters()  # of the cells whose uploads are not all made
 
@@ -273,7 +293,7 @@ class CpuScene:
         corners = self.cache.grid.corners(key)
         budget = Budget(wait)
         plans = {name: part.plan(key, corners, now=wait) for name, part in self.parts.items()}
-        ready, made = frozenset(), sum(part.made for part in self.parts.values())
+        ready, made = frozenset(), sum(part.uploads.finished for part in self.parts.values())
         if self._maps_made(key, corners, wait, budget):
             ready = frozenset(name for name, f in plans.items() if (wait or f.done())
                               and self.parts[name].upload(key, f.result(), budget) is not None)
@@ -281,18 +301,18 @@ class CpuScene:
             self._waiters.add(key, who)
         else:
             self._waiters.served(key)
-            self.cells_prepared += sum(part.made for part in self.parts.values()) > made
+            self.cells_prepared += sum(part.uploads.finished for part in self.parts.values()) > made
         return ready
 
     def cell(self, cell, parts: frozenset) -> CpuCell:
         """The eye's cell drawing ``parts`` (ready: see planned())."""
         pieces = []
         for part in (part for key, part in self.parts.items() if key in parts):  # in the scene's order
-            pieces += part.uploads[cell.cell]
+            pieces += part.uploads.whole(cell.cell)
         params, fixed, maps = {}, {}, {}
         projectors = [self.cache.location(i) for i in self.cache.grid.corners(cell.cell).tolist()]
         box = self.cache.box
-        first_bounces = self._map_textures.get(cell.cell, {})
+        first_bounces = dict(self._map_textures.whole(cell.cell) or ())
         for key, _, _ in pieces:
             if key in params:
                 continue
@@ -316,22 +336,15 @@ class CpuScene:
     def _maps_made(self, key, corners, wait: bool, budget: Budget) -> bool:
         """Whether the cell's map textures are all made: packed in the background (``wait``:
         here), then made within the frame's budget."""
-        if key in self._map_textures:
-            self._map_textures.move_to_end(key)
+        if self._map_textures.whole(key) is not None:
             return True
         packed = self._maps.get(key, partial(self._pack_maps, corners), now=wait)
         if not (wait or packed.done()):
             return False
-        made = self._making_maps.setdefault(key, {})
-        for layer, maps in packed.result().items():
-            if layer not in made:
-                if not budget.more():
-                    return False
-                made[layer] = array_texture(maps)
-        self._map_textures[key] = self._making_maps.pop(key)
+        if self._map_textures.get(key, list(packed.result().items()),
+                                  lambda item: (item[0], array_texture(item[1])), budget) is None:
+            return False
         self._maps.pop(key)  # the packed maps let go: made again if the textures are
-        while len(self._map_textures) > _UPLOADS_KEPT:
-            self._map_textures.popitem(last=False)
         return True
 
     def plan_ahead(self, key):
@@ -342,7 +355,7 @@ class CpuScene:
             corners = self.cache.grid.corners(key)
             for part in self.parts.values():
                 part.plan(key, corners)
-            if key not in self._map_textures:
+            if self._map_textures.whole(key) is None:
                 self._maps.get(key, partial(self._pack_maps, corners))
 
     def pending(self) -> bool:
@@ -352,15 +365,15 @@ class CpuScene:
 
     def uploading(self) -> bool:
         """Whether a cell's uploads are half made: the next frame goes on with them."""
-        return bool(self._making_maps) or any(part.uploading for part in self.parts.values())
+        return self._map_textures.busy or any(part.uploads.busy for part in self.parts.values())
 
     def drop(self, key, who):
         """The viewport ``who`` waits for the cell no more: its half-made uploads are given up
         if no other one does."""
         if self._waiters.leave(key, who):
-            self._making_maps.pop(key, None)
+            self._map_textures.forget(key)
             for part in self.parts.values():
-                part.forget(key)
+                part.uploads.forget(key)
 
     def close(self):
         self._maps.clear()
