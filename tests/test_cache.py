@@ -16,7 +16,7 @@ from addon.core import (BuildCancelled, BuildSettings, CacheError, CorruptCacheE
                         MemoryBudgetError, Mesh, StaleCacheError, build_cache, inputs_hash, load_cache, merge_shards,
                         workers)
 from addon.core.cachefile import location_name
-from addon.core.primitives import uv_sphere
+from addon.core.primitives import quad, uv_sphere
 
 SETTINGS = BuildSettings(ray_map=64)
 BOX = (np.array([-4.0, -4.0, -3.0]), np.array([4.0, 4.0, 3.0]))
@@ -282,6 +282,22 @@ def test_free_disk_is_counted_for_what_is_left(tmp_path, monkeypatch):
     _small(tmp_path / "c")  # one location left: it fits
     with pytest.raises(MemoryBudgetError, match=r"need ~\d.* on disk, \d.* is free"):
         _small(tmp_path / "fresh")
+
+
+def test_the_cache_lists_the_reflectors_seen_in_reflections(tmp_path):
+    """A reflector is a portal where a reflected ray meets it, also after the last bounce (where
+    it is drawn black): a convex mirror alone is seen in no reflection, two spheres see each
+    other, and a mirror folded into two charts facing each other sees itself."""
+    grid = Grid([2.5, -0.5, 0.0], [3.0, 0.5, 0.5], (2, 1, 1))
+    small = uv_sphere([0.3, 1.6, 0.2], 0.4, 16, 8, name="small")
+    down, up = quad([0, -0.7, 0], [1, 0, 0], [0, 0.7, 0.7], subdivisions=4), \
+        quad([0, 0.7, 0], [1, 0, 0], [0, -0.7, 0.7], subdivisions=4)
+    folded = Mesh(np.vstack([down.vertices, up.vertices]), np.vstack([down.triangles, up.triangles + 25]),
+                  name="folded")
+    for name, reflectors, portals in (("alone", [_mirror()], []), ("two", [_mirror(), small], [0, 1]),
+                                      ("folded", [folded], [0, 1])):
+        cache = build_cache(reflectors, [], grid, BuildSettings(ray_map=32), tmp_path / name, box=BOX, workers=2)
+        assert cache.portals == portals and load_cache(tmp_path / name).portals == portals, name
 
 
 def test_a_location_that_sees_its_mirror_edge_on(tmp_path):

@@ -45,7 +45,8 @@ def intact(tmp_path_factory):
 def _use(cache):
     """What a morph from the cache depends on, every location loaded as a morph loads it: equal
     fingerprints morph alike (everything downstream is a function of them)."""
-    out = [json.dumps([cache.grid.to_json(), cache.settings.to_json(), [b.tolist() for b in cache.box], cache.layers])]
+    out = [json.dumps([cache.grid.to_json(), cache.settings.to_json(), [b.tolist() for b in cache.box], cache.layers,
+                      cache.portals])]
     for k in range(cache.grid.count):
         p = cache.location(k)
         out += [p.rays.eye, *(np.nan_to_num(getattr(q, f), nan=-7.0) for q in p.rays.planes
@@ -220,6 +221,7 @@ def _location_cases(arrays, meta):
     yield ("meta of another build", arrays, {**meta, "inputs": "0" * 64})
     yield ("meta stats garbage", arrays, {**meta, "stats": {"layers": "garbage"}})
     yield ("meta stats layers of other reflectors", arrays, {**meta, "stats": {**meta["stats"], "layers": [[200]]}})
+    yield ("meta stats portals of other reflectors", arrays, {**meta, "stats": {**meta["stats"], "portals": [200]}})
 
 
 def _zip_cases(path, rng):
@@ -295,6 +297,10 @@ def test_damaged_and_crafted_caches_are_refused(intact, tmp_path):
             entry = copy.deepcopy(record)
             entry["locations"][k].pop("file_bytes")
             out.run("no file_bytes", with_manifest(json.dumps(entry).encode()), ("file_bytes",))
+        for portals in ([200], [] if record["locations"][0]["portals"] else [0]):
+            entry = copy.deepcopy(record)
+            entry["locations"][0]["portals"] = portals  # another reflector's, or not the file's
+            out.run(f"portals {portals}", with_manifest(json.dumps(entry).encode()), ("portals",))
 
         # Location files replaced or damaged (the manifest's size and checksum catch these).
         for label, blob in zip_cases:

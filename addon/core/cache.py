@@ -59,6 +59,11 @@ class Cache:
         seen = {tuple(l) for loc in self.manifest["locations"] for l in loc["layers"]}
         return sorted(seen, key=lambda l: (len(l), l))
 
+    @property
+    def portals(self) -> list[int]:
+        """The reflectors (charts) seen in some reflection from some location: no other is."""
+        return sorted({k for loc in self.manifest["locations"] for k in loc["portals"]})
+
     def is_stale(self, inputs_hash: str) -> bool:
         return inputs_hash != self.inputs_hash
 
@@ -102,8 +107,9 @@ class Cache:
         path = self.folder / entry["file"]
         identity = Identity(index, self.inputs_hash, self.grid.node(self.grid.ijk(index)), self.box, self.sizes)
         arrays, meta, _ = cachefile.read_location(path, identity, (entry["file_bytes"], entry["sha256"]))
-        if meta["stats"]["layers"] != entry["layers"]:
-            raise CorruptCacheError(f"cache file {path} holds other layers than the manifest lists; rebuild the cache")
+        if meta["stats"]["layers"] != entry["layers"] or meta["stats"]["portals"] != entry["portals"]:
+            raise CorruptCacheError(f"cache file {path} holds other layers or portals than the manifest lists; "
+                                    "rebuild the cache")
         need = len(entry["layers"]) * self.sizes["W"] ** 2 * _LOADED_PER_TEXEL
         mem = available_memory()
         if mem is not None and need > mem:

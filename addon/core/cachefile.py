@@ -30,7 +30,7 @@ from . import cacheschema as schema
 from .errors import CacheError, CorruptCacheError, InputError
 
 FORMAT = "reflection-morphing-cache"
-VERSION = 3
+VERSION = 4
 MANIFEST = "manifest.json"
 TEMPORARY = ".tmp_"
 # Zip entries carry a timestamp; a fixed one makes a location's file a function of its inputs.
@@ -224,6 +224,9 @@ def read_manifest(path, shard: tuple[int, int] | None = None) -> dict:
         if any(max(l) >= n_reflectors or len(l) > settings.bounces for l in e["layers"]):
             raise CorruptCacheError(f"{path}: location {e['index']} lists layers of reflectors or bounces the cache "
                                     "does not have; rebuild the cache")
+        if any(k >= n_reflectors for k in e["portals"]):
+            raise CorruptCacheError(f"{path}: location {e['index']} lists portals of reflectors the cache does not "
+                                    "have; rebuild the cache")
     return m
 
 

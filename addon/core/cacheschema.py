@@ -125,12 +125,13 @@ def check_json(value, spec, where: str = ""):
 VEC3 = Seq(Num(), 3, 3)
 BOX = Seq(VEC3, 2, 2)
 LAYER = Seq(Int(0, MAX_REFLECTORS - 1), 1, 4)
+PORTALS = Seq(Int(0, MAX_REFLECTORS - 1), 0, MAX_REFLECTORS)  # the reflectors seen in reflections
 STATS = {"bytes_per_location": Num(0), "rays_per_leaf_avg": Num(0), "rays_per_leaf_max": Int(),
          "seconds_per_location": Maybe(Num(0))}
 # Settings are checked by BuildSettings itself (settings.LIMITS); here only that they are whole numbers.
 SETTINGS = {k: Int() for k in ("ray_map", "octree_depth", "bounces", "seed_stride", "max_leaf_rays", "max_extra_depth")}
 ENTRY = {"index": Int(0, MAX_LOCATIONS - 1), "file": Text(most=64), "bytes": Int(), "layers": Seq(LAYER),
-         "file_bytes": Int(1), "sha256": Text(HEX64), "rays_per_leaf_avg": Num(0), "rays_per_leaf_max": Int(),
+         "portals": PORTALS, "file_bytes": Int(1), "sha256": Text(HEX64), "rays_per_leaf_avg": Num(0), "rays_per_leaf_max": Int(),
          "seconds": Maybe(Num(0))}
 MANIFEST = {
     "inputs": Text(HEX64),
@@ -144,7 +145,8 @@ MANIFEST = {
 # The record inside each location file.
 META = {"index": Int(0, MAX_LOCATIONS - 1), "inputs": Text(HEX64),
         "stats": {"nodes": Int(), "leaves": Int(), "seeds": Int(), "entries": Int(), "rays_per_leaf_avg": Num(0),
-                  "rays_per_leaf_max": Int(), "max_depth": Int(), "bytes": Int(), "layers": Seq(LAYER)}}
+                  "rays_per_leaf_max": Int(), "max_depth": Int(), "bytes": Int(), "layers": Seq(LAYER),
+                  "portals": PORTALS}}
 
 
 def parse_json(data: bytes, where: str):

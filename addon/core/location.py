@@ -9,7 +9,7 @@ across a seam is whole (charts.py); its own images are the others.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -63,6 +63,9 @@ class LocationRays:
     cameras: list[RayMapCamera]
     planes: list[Plane]
     layers: list[tuple[int, ...]]  # local layer id -> reflector sequence
+    # The reflectors a reflected segment meets (paths.trace_location), as traced: the build's
+    # stats keep them (the manifest's), the location's arrays do not.
+    portals: list[int] = field(default_factory=list)
 
     def __post_init__(self):
         prev = {}

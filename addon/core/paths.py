@@ -37,6 +37,12 @@ def trace_location(eye, reflectors, primary: list[Tracer], secondary: Tracer, bo
     chart there, so that a mirror seen in a mirror is one portal and one layer, not one per
     pair of charts. ``own[k]`` (default: all) counts reflector k's leading triangles that are
     its own: a first hit on a later one is on its margin (location.Plane.margin).
+
+    The reflectors some segment meets are its ``portals`` (also after the last bounce, where
+    the portal is drawn black: the ray would need one more); no other reflector is seen in a
+    reflection from this eye. Only segments that leave on the side their ray came from count:
+    one that shading normals turn into the mirror (at grazing angles) sees nothing, as in
+    Cycles, which bends such reflections out; a convex mirror is seen in none.
     """
     eye = np.asarray(eye, dtype=np.float64)
     lo, hi = box
@@ -44,6 +50,7 @@ def trace_location(eye, reflectors, primary: list[Tracer], secondary: Tracer, bo
     eps = 1e-5 * float(np.linalg.norm(hi - lo))
     layers: list[tuple[int, ...]] = []
     cameras, planes = [], []
+    met = np.zeros(len(reflectors), bool)
     for k, mesh in enumerate(reflectors):
         cam = RayMapCamera.fit(eye, mesh.vertices, size, f"reflector '{mesh.name or k}'")
         cameras.append(cam)
@@ -63,17 +70,18 @@ def trace_location(eye, reflectors, primary: list[Tracer], secondary: Tracer, bo
             exit_t = box_exit(start, out, lo, hi)
             layer_ids = _layer_ids(code, b, len(reflectors), layers)
             planes.append(Plane.from_rays(k, b, size, pix, start, out, exit_t, layer_ids, margin if b == 1 else None))
-            if b == bounces:
-                break
             side = np.sign(np.einsum("nd,nd->n", out, geometric))[:, None]
             nxt = secondary.intersect(start + eps * side * geometric, out)
-            idx = np.nonzero(nxt.hit & (nxt.t + eps <= exit_t))[0]
-            if len(idx) == 0:
+            hit = nxt.hit & (nxt.t + eps <= exit_t)
+            idx = np.nonzero(hit)[0]
+            leaves = side[:, 0] != np.sign(np.einsum("nd,nd->n", incoming, geometric))
+            met[nxt.mesh[hit & leaves]] = True
+            if b == bounces or len(idx) == 0:
                 break
             code = code[idx] * len(reflectors) + (nxt.mesh[idx] if onto is None else onto[nxt.mesh[idx]])
             pix, incoming = pix[idx], out[idx]
             start, normal, geometric = nxt.point[idx], nxt.normal[idx], nxt.geometric[idx]
-    return LocationRays(eye, cameras, planes, layers)
+    return LocationRays(eye, cameras, planes, layers, np.flatnonzero(met).tolist())
 
 
 def _layer_ids(code: np.ndarray, bounce: int, n_reflectors: int, layers: list[tuple[int, ...]]) -> np.ndarray:
