@@ -122,6 +122,42 @@ def test_mirror_seen_in_a_mirror(tmp_path):
         assert overlap >= 0.75, path
 
 
+def test_a_mirror_seen_in_a_mirror_past_the_last_bounce_is_black(tmp_path):
+    """A sphere mirror in front of a planar one, one bounce: each sees the other. Where the planar
+    mirror shows the sphere, the ray would need a second bounce, and both paths draw it black
+    (the sphere's portal), as a ray tracer limited to one bounce does; a viewport's view draws
+    the same once its portals are refined, in the background."""
+    bpy = bpy_ready()
+    bpy.ops.mesh.primitive_plane_add(size=3.0, location=(0, 0, 0), rotation=(0, np.pi / 2, 0))
+    bpy.context.active_object.reflmorph.reflector = True
+    sphere = ((3.0, -0.9, 0.5), 0.3)
+    add_sphere(bpy, "Sphere Mirror", *sphere, (1, 1, 1, 1)).reflmorph.reflector = True
+    add_camera(bpy, (4.0, 0.3, 0.2), (0, 0, 0), lens=35)
+    add_volume(bpy, (4.0, 0.3, 0.2), 0.15, (2, 2, 2))
+    bpy.context.scene.world = bpy.data.worlds.new("Sky")
+    bpy.context.scene.world.color = (0.5, 0.5, 0.5)  # unlike the portal
+    frames, rays = _render(bpy, tmp_path)
+    exact = trace_reflection(*rays, ("rect", (0, 0, 0), (1, 0, 0), (0, 0, 1.5), (0, 1.5, 0)), [sphere])
+    on_plane, seen = (exact != -2).reshape(SIZE[1], SIZE[0]), (exact == 0).reshape(SIZE[1], SIZE[0])
+    assert seen.sum() > 500
+    for path, frame in frames.items():
+        black = on_plane & (frame.colour[..., :3].max(axis=2) < 0.05)
+        assert (black & seen).sum() / (black | seen).sum() >= 0.9, path
+    # A viewport's view draws the portals as they are at once, refined (first) in the background.
+    from addon.blender import scene as scn
+    from addon.blender.render import render_camera
+    from addon.blender.view import PORTALS, ReflectionView
+
+    cache = scn.open_current_cache(bpy.context)
+    view = ReflectionView(bpy.context, cache, path="CPU", wait=False)
+    as_read = view.static[PORTALS].mesh
+    assert cache.portals == [0, 1] and len(as_read.triangles) and list(view._refining) == [PORTALS]
+    view._refining[PORTALS].result()
+    assert not view.poll(bpy.context) and len(view.static[PORTALS].mesh.triangles) > len(as_read.triangles)
+    frame = render_camera(bpy.context, cache, size=SIZE, view=view)
+    assert (np.abs(frame.colour - frames["CPU"].colour).max(axis=2) > 1e-3).mean() < 1e-3
+
+
 @pytest.fixture(scope="module")
 def two_cells(tmp_path_factory):
     """A .blend (and its cache) of the sphere and ball with a sampling volume of two cells along

@@ -122,6 +122,26 @@ def test_objects_added_and_deleted_come_and_go_alone(edit_scene):
     assert _differs(_frame(bpy, cache, view), _frame(bpy, cache, fresh)) < 1e-3
 
 
+def test_a_viewports_start_waits_for_no_refinement(edit_scene):
+    """A viewport's view (no waiting) starts with no static object, refines them in the
+    background and draws them as they come: settled, it holds what a waiting view holds and
+    draws its frame. (The sphere is seen in no reflection: it has no portal to refine.)"""
+    bpy, cache = _open(edit_scene)
+    from addon.blender.view import PORTALS, ReflectionView
+
+    waited = ReflectionView(bpy.context, cache, path="CPU")
+    view = ReflectionView(bpy.context, cache, path="CPU", wait=False)
+    assert cache.portals == [] and len(view.static[PORTALS].mesh.triangles) == 0
+    assert set(view._refining) == set(waited.refined) == {"Ball", "Plane"} and set(view.static) == {PORTALS}
+    assert "refining 2 static parts" in view.description
+    _settle(bpy, view)
+    assert set(view.static) == set(waited.static) and set(view.refined) == set(waited.refined)
+    for key, part in waited.static.items():
+        assert np.array_equal(view.static[key].mesh.triangles, part.mesh.triangles), key
+        assert np.allclose(view.static[key].mesh.positions, part.mesh.positions), key
+    assert _differs(_frame(bpy, cache, view), _frame(bpy, cache, waited)) < 1e-3
+
+
 def _drawn_whole(bpy, view, cache, eye, objects, frames: int = 200) -> tuple[list, list]:
     """A viewport's frames at ``eye``, the background's work done between them, until it draws
     the eye's cell whole: each frame's count of draw items and the cell it drew. Until then the

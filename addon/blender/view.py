@@ -43,17 +43,18 @@ def world_colour(scene) -> tuple:
     return (*tuple(w.color)[:3], 1.0) if w is not None else (0.05, 0.05, 0.05, 1.0)
 
 
-def _portals(pieces) -> ReflectedMesh:
-    """The charts' own triangles as reflected geometry, labelled by chart."""
+def _portals(pieces, seen) -> ReflectedMesh:
+    """The own triangles of the charts ``seen`` in reflections as reflected geometry, labelled by
+    chart: no ray of the cache meets the others."""
     positions, normals, triangles, labels, n = [], [], [], [], 0
-    for k, c in enumerate(pieces):
-        m = c.core
+    for k in seen:
+        m = pieces[k].core
         positions.append(m.vertices)
         normals.append(vertex_normals(len(m.vertices), m.triangles, m.corner_normals))
         triangles.append(m.triangles.astype(np.int64) + n)
         labels.append(np.full(len(m.triangles), k))
         n += len(m.vertices)
-    if not pieces:
+    if not seen:
         return ReflectedMesh(np.zeros((0, 3)), np.zeros((0, 3), np.int64), {"normal": np.zeros((0, 3)), "uv": np.zeros((0, 2))},
                              np.zeros(0, np.int64))
     positions = np.concatenate(positions)
@@ -127,18 +128,17 @@ class ReflectionView:
 
     def _prepare(self, context, depsgraph, pieces, path: str, wait: bool):
         """__init__'s geometry: portals and objects refined on the pool, the draw path made."""
-        # The reflectors themselves, as seen in reflections: portals onto the next bounce, chart by
-        # chart; refined on the pool beside the objects, and always waited for (drawn from the start).
-        # Only a layer of two bounces or more shows one: without any, they are left as they are.
-        portals = Geometry(_portals(pieces), [Surface(portal=int(k)) for k in charts.portal_ids(pieces)])
-        refining_portals = None
-        if max(map(len, self.cache.layers), default=0) > 1:
-            refining_portals = self._pool.submit(self.refinements.get, portals.mesh, len(portals.surfaces),
-                                                 portals.vertex_owner())
-        self.static: dict = {}  # part key -> Geometry drawn as static
+        # The reflectors themselves, as seen in reflections (a mirror in a mirror, or in itself where
+        # it is concave): portals onto the next bounce, chart by chart, black on the last bounce
+        # (the ray would need one more). Drawn as they are from the start, and refined on the pool
+        # first, like an object.
+        portals = Geometry(_portals(pieces, self.cache.portals),
+                           [Surface(portal=int(k)) for k in charts.portal_ids(pieces)])
+        self.static: dict = {PORTALS: portals}  # part key -> Geometry drawn as static
         self.refined: dict[str, Refined] = {}  # static object -> what its refinement did
         self._matrices: dict[str, np.ndarray] = {}  # static object -> its matrix_world when refined
-        self._refining: dict[str, Future] = {}
+        self._refining: dict = {PORTALS: self._pool.submit(self._refine_portals, portals)} \
+            if len(portals.mesh.triangles) else {}  # part key -> Future
         self._edited: dict[str, _Edited] = {}
         diffuse = scn.diffuse_objects(context)
         statics = [ob for ob in diffuse if not ob.reflmorph.dynamic]
@@ -149,8 +149,6 @@ class ReflectionView:
                                 if ob.reflmorph.dynamic}
         for ob in _nearest_first(statics, depsgraph, self.cache.reflector_box):
             self._refining[ob.name] = self._refine(ob, depsgraph)
-        self.static[PORTALS] = Geometry(portals.mesh if refining_portals is None else refining_portals.result().mesh,
-                                        portals.surfaces)
         if wait:
             for name, future in self._refining.items():
                 self._adopt(name, future.result())
@@ -171,9 +169,15 @@ class ReflectionView:
 
         return self._pool.submit(work)
 
+    def _refine_portals(self, portals: Geometry):
+        done = self.refinements.get(portals.mesh, len(portals.surfaces), portals.vertex_owner())
+        return done, Geometry(done.mesh, portals.surfaces), None
+
     def _adopt(self, name, result):
         done, geometry, matrix = result
-        self.refined[name], self.static[name], self._matrices[name] = done, geometry, matrix
+        self.static[name] = geometry
+        if name is not PORTALS:  # the reflectors are no object: never edited, not in the culled share
+            self.refined[name], self._matrices[name] = done, matrix
         return geometry
 
     def viewport(self, key=None):
@@ -206,7 +210,7 @@ class ReflectionView:
     @property
     def description(self) -> str:
         culled = f"; {self.culled_share:.0%} of static triangles culled (no mirror shows them)" if self.refined else ""
-        waiting = f"; refining {len(self._refining)} static objects" if self._refining else ""
+        waiting = f"; refining {len(self._refining)} static parts" if self._refining else ""
         return self.scene.description + culled + waiting
 
     @property
