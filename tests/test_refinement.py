@@ -213,3 +213,33 @@ def test_the_spacing_bound_changes_no_refinement(sphere_cache, bowl_cache, mirro
         for a, b in ((exact.positions, bounded.positions), (exact.triangles, bounded.triangles),
                      (exact.labels, bounded.labels)):
             assert np.array_equal(a, b)
+
+
+def test_the_grids_stop_when_the_build_is_cancelled(bowl_cache, tmp_path, monkeypatch):
+    """Esc while a build makes its grids: the spacing bound stops between chunks of its work and
+    is not kept, the cache stays whole, and made later (by the first start, here make_grids
+    again) it is the bound an uncancelled build makes."""
+    import shutil
+    import threading
+
+    from addon.core import load_cache, spacing
+    from addon.core.refinement import make_grids
+
+    folder = tmp_path / "bowl.reflmorph"
+    shutil.copytree(bowl_cache.folder, folder, ignore=shutil.ignore_patterns(FOLDER))  # no grids kept
+    monkeypatch.setattr(spacing, "PAIRS", 20_000)  # many chunks a probe
+    esc, chunks, expand = threading.Event(), [], spacing._expand
+
+    def chunk(*args):
+        chunks.append(args)
+        esc.set()  # during the first
+        return expand(*args)
+
+    monkeypatch.setattr(spacing, "_expand", chunk)
+    assert make_grids(folder, esc) == "the cache's grids were not made (cancelled); the first start makes them"
+    assert 1 <= len(chunks) <= spacing.PROBES_AT_ONCE  # the probes running each finished a chunk
+    assert not list((folder / FOLDER).glob("spacing*"))
+    chunks.clear()
+    assert make_grids(folder) is None and len(chunks) > 4 * spacing.PROBES_AT_ONCE
+    assert list((folder / FOLDER).glob("spacing*"))
+    assert np.array_equal(Refinements(load_cache(folder)).spacing.least, Refinements(bowl_cache).spacing.least)

@@ -48,7 +48,7 @@ class BuildJob:
             self.cache = build_cache(i.reflectors, [], i.grid, i.settings, self.path, workers=self.workers,
                                      progress=self._progress, cancel=self.cancel, box=i.box, notice=self._notice)
             self.stage = GRIDS
-            self.grids_skipped = make_grids(self.path)
+            self.grids_skipped = make_grids(self.path, self.cancel)
         except BuildCancelled:
             self.cancelled = True
         except Exception as e:  # reported by the operator on the main thread

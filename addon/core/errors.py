@@ -27,3 +27,9 @@ class StaleCacheError(CacheError):
 
 class BuildCancelled(ReflMorphError):
     """The build was cancelled; the locations finished so far are kept."""
+
+
+def stop_if_cancelled(cancel) -> None:
+    """Raise BuildCancelled once ``cancel`` (a threading.Event: the build's Esc, or None) is set."""
+    if cancel is not None and cancel.is_set():
+        raise BuildCancelled("cancelled")

@@ -20,7 +20,7 @@ import numpy as np
 from . import cacheschema as schema
 from .cacheschema import Int
 from .derived import Derived, key_of
-from .errors import ReflMorphError
+from .errors import ReflMorphError, stop_if_cancelled
 from .projection import IMAGES, image_keys
 from .reach import RESOLUTION, Reach
 from .spacing import RESOLUTION as SPACING_RESOLUTION
@@ -101,8 +101,9 @@ def _views(cache):
 class Refinements:
     """The static objects of one cache, refined and kept (see the module docstring)."""
 
-    def __init__(self, cache):
+    def __init__(self, cache, cancel=None):
         self.cache = cache
+        self._cancel = cancel  # a threading.Event that stops making the grids (a build's Esc)
         self.store = Derived(cache.folder)
         self._reach: Reach | None = None
         self._spacing: Spacing | None = None
@@ -119,7 +120,8 @@ class Refinements:
                 if kept is not None:
                     self._reach = Reach(*self.cache.box, kept[0]["voxels"].astype(bool))
                 else:
-                    octrees = (self.cache.location(i).octree for i in range(self.cache.grid.count))
+                    octrees = (stop_if_cancelled(self._cancel) or self.cache.location(i).octree
+                               for i in range(self.cache.grid.count))
                     self._reach = Reach.of(self.cache.box, octrees)
                     self.store.save("reach", key, {"voxels": self._reach.voxels.astype(np.uint8)})
             return self._reach
@@ -136,7 +138,7 @@ class Refinements:
                 else:
                     probes = [self.cache.location(i) for i in _probes(self.cache)]
                     self._spacing = Spacing.of(self.cache.box, probes, self.cache.settings.seed_stride,
-                                               _max_edge(self.cache) / BOUNDARY_PIXELS)
+                                               _max_edge(self.cache) / BOUNDARY_PIXELS, self._cancel)
                     self.store.save("spacing", key, {"least": self._spacing.least})
             return self._spacing
 
@@ -189,14 +191,15 @@ class Refinements:
         return Refined(fine, len(mesh.triangles), culled, False)
 
 
-def make_grids(path) -> str | None:
+def make_grids(path, cancel=None) -> str | None:
     """Make a built cache's grids (reach and spacing), the last step of a build, on a cache
     object of their own (the projectors they read are not kept): None, or why they were not
-    made (a one-line reason; the first start of Live Reflections makes them then)."""
+    made (a one-line reason; the first start of Live Reflections makes them then). ``cancel``
+    (an Event: the build's Esc) stops them; the cache stays whole."""
     from .cache import load_cache
 
     try:
-        Refinements(load_cache(path)).prepare(spacing=True)
+        Refinements(load_cache(path), cancel).prepare(spacing=True)
     except (ReflMorphError, MemoryError, OSError) as e:
         return f"the cache's grids were not made ({e}); the first start makes them"
     return None

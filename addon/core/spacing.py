@@ -38,6 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import ragged
+from .errors import stop_if_cancelled
 from .projection import dot
 from .workers import WORKERS
 
@@ -77,14 +78,15 @@ class Spacing:
     least: np.ndarray  # (R, R, R) float32, metres; 0 where rays may cross, inf: no ray passes
 
     @classmethod
-    def of(cls, box, projectors, stride: int, enough: float = np.inf) -> "Spacing":
+    def of(cls, box, projectors, stride: int, enough: float = np.inf, cancel=None) -> "Spacing":
         """From the probes' LocationProjectors (their patches and octrees), one at a time on
         the engine's threads; ``stride``: the octrees' seed stride (windows of half of it).
         ``enough``: a spacing at which no edge refinement keeps is split any more (its longest
         over BOUNDARY_PIXELS): rays no closer than it are not marked (inf), which bounds the
-        work where rays fan out."""
+        work where rays fan out. ``cancel`` (an Event) stops it between chunks of work
+        (BuildCancelled)."""
         lo, hi = (np.asarray(b, np.float64) for b in box)
-        per_probe = WORKERS.each(lambda projector: _location_least(projector, lo, hi, -(-stride // 2), enough),
+        per_probe = WORKERS.each(lambda projector: _location_least(projector, lo, hi, -(-stride // 2), enough, cancel),
                                  projectors, at_once=PROBES_AT_ONCE)
         least = np.minimum.reduce(per_probe) if per_probe else np.full((RESOLUTION,) * 3, np.inf)
         return cls(lo, hi, (SAFETY * least).astype(np.float32))
@@ -97,7 +99,7 @@ class Spacing:
         return self.least[v[:, 0], v[:, 1], v[:, 2]].astype(np.float64)
 
 
-def _location_least(projector, lo, hi, half: int, enough: float) -> np.ndarray:
+def _location_least(projector, lo, hi, half: int, enough: float, cancel=None) -> np.ndarray:
     """(R, R, R) one location's bound on the spacing (unscaled; inf where no ray passes, or
     none closer than ``enough``). ``half``: the windows' half width in cells."""
     patches = projector.patches
@@ -114,9 +116,10 @@ def _location_least(projector, lo, hi, half: int, enough: float) -> np.ndarray:
     covered = np.zeros((len(per_cell) // (n * n), n, n), bool)
     covered[layer[:, None, None], wi[:, :, None], wj[:, None, :]] = True
     special = _special(per_cell, n) | (np.isfinite(per_cell[:, 1]) & ~covered.reshape(-1))
-    _seeded(out, lo, hi, projector, np.where(special[:, None], np.inf, per_cell), edges, windows)
+    stop_if_cancelled(cancel)
+    _seeded(out, lo, hi, projector, np.where(special[:, None], np.inf, per_cell), edges, windows, cancel)
     _rasterized(out, lo, hi, patches, np.nonzero(special & np.isfinite(per_cell).any(axis=1))[0], bounds,
-                float(((hi - lo) / RESOLUTION).min()), enough)
+                float(((hi - lo) / RESOLUTION).min()), enough, cancel)
     return out
 
 
@@ -146,7 +149,7 @@ def _windows(projector, half: int):
     return layer, j, np.clip(i[:, None] + span, 0, n - 1), np.clip(j[:, None] + span, 0, n - 1)
 
 
-def _seeded(out, lo, hi, projector, per_cell, edges, windows):
+def _seeded(out, lo, hi, projector, per_cell, edges, windows, cancel=None):
     """out lowered per voxel to the least, over the entries of the leaves it meets, of the
     seed's window's bound over the t where the seed's ray nears the leaf in it (docstring)."""
     octree, patches = projector.octree, projector.patches
@@ -178,6 +181,7 @@ def _seeded(out, lo, hi, projector, per_cell, edges, windows):
     table = projector.seed_table.astype(np.float64)  # S.xyz, length, R.xyz per seed
     bins = len(edges) - 1
     for part in _chunks(work, PAIRS):
+        stop_if_cancelled(cancel)
         pair, ijk = _expand(first[part], last[part] - first[part])
         pair = part[pair]
         box_lo = np.maximum(leaf_lo[pair], lo + ijk * size)
@@ -235,12 +239,13 @@ def _expand(first, extent):
     return owner, first[owner] + np.stack([k // (ex[:, 1] * ex[:, 2]), (k // ex[:, 2]) % ex[:, 1], k % ex[:, 2]], axis=1)
 
 
-def _rasterized(out, lo, hi, patches, cells, bounds, h: float, enough: float):
+def _rasterized(out, lo, hi, patches, cells, bounds, h: float, enough: float, cancel=None):
     """out lowered by single cells: per cell, its rays cut into pieces of t ``h`` long (a
     voxel's side), each the box around its four corner rays over the piece (the bilinear patch
     lies within their hull) with the cell's least bound over it (those below ``enough``)."""
     n = patches.size - 1
     for part in _chunks(np.ones(len(cells), np.int64), PAIRS // 64):
+        stop_if_cancelled(cancel)
         c_all = cells[part]
         layer, ij = c_all // (n * n), c_all % (n * n)
         i, j = ij // n, ij % n
