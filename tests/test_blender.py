@@ -108,6 +108,23 @@ def test_live_session_pauses_when_stale_and_survives_unregister(bpy, tmp_path):
     addon.register()
 
 
+def test_an_undo_that_changes_the_reflectors_makes_the_live_view_stale(bpy, tmp_path):
+    """After an undo the overlay remakes its view from the scene: with a reflector no longer the
+    cache's (here a second mirror tagged), it says the cache is stale instead of drawing."""
+    from addon.blender import live
+    from addon.core import StaleCacheError
+
+    _mirror_scene(bpy, tmp_path)
+    bpy.ops.reflmorph.build_cache()
+    assert bpy.ops.reflmorph.live() == {"FINISHED"}
+    add_sphere(bpy, "Second Mirror", (0, 2.5, 0), 0.5, (0.9, 0.9, 0.9, 1)).reflmorph.reflector = True
+    session = live.session()
+    session.dirty_static = True  # as on_undo marks it
+    with pytest.raises(StaleCacheError, match="stale"):
+        live._refresh(bpy.context, session)
+    live.stop(bpy.context)
+
+
 def test_live_needs_a_current_cache(bpy, tmp_path):
     mirror, _ = _mirror_scene(bpy, tmp_path)
     with pytest.raises(RuntimeError, match="no cache"):

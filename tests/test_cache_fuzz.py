@@ -222,6 +222,7 @@ def _location_cases(arrays, meta):
     yield ("meta stats garbage", arrays, {**meta, "stats": {"layers": "garbage"}})
     yield ("meta stats layers of other reflectors", arrays, {**meta, "stats": {**meta["stats"], "layers": [[200]]}})
     yield ("meta stats portals of other reflectors", arrays, {**meta, "stats": {**meta["stats"], "portals": [200]}})
+    yield ("meta stats portals repeated", arrays, {**meta, "stats": {**meta["stats"], "portals": [0, 0]}})
 
 
 def _zip_cases(path, rng):

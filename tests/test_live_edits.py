@@ -131,8 +131,8 @@ def test_a_viewports_start_waits_for_no_refinement(edit_scene):
 
     waited = ReflectionView(bpy.context, cache, path="CPU")
     view = ReflectionView(bpy.context, cache, path="CPU", wait=False)
-    assert cache.portals == [] and len(view.static[PORTALS].mesh.triangles) == 0
-    assert set(view._refining) == set(waited.refined) == {"Ball", "Plane"} and set(view.static) == {PORTALS}
+    assert cache.portals == [] and PORTALS not in waited.static
+    assert set(view._refining) == set(waited.refined) == {"Ball", "Plane"} and view.static == {}
     assert "refining 2 static parts" in view.description
     _settle(bpy, view)
     assert set(view.static) == set(waited.static) and set(view.refined) == set(waited.refined)

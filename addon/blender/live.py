@@ -127,6 +127,7 @@ def _redraw_later():
 def _refresh(context, s: Session):
     """Apply the edits the depsgraph reported: each touches only its objects, but undo."""
     if s.dirty_static:
+        scn.check_current(context, s.cache)  # an undo may have changed the reflectors too
         s.view.close()
         s.view = ReflectionView(context, s.cache, path=s.path, wait=False)
     else:

@@ -134,11 +134,11 @@ class ReflectionView:
         # first, like an object.
         portals = Geometry(_portals(pieces, self.cache.portals),
                            [Surface(portal=int(k)) for k in charts.portal_ids(pieces)])
-        self.static: dict = {PORTALS: portals}  # part key -> Geometry drawn as static
+        seen = len(portals.mesh.triangles) > 0
+        self.static: dict = {PORTALS: portals} if seen else {}  # part key -> Geometry drawn as static
         self.refined: dict[str, Refined] = {}  # static object -> what its refinement did
         self._matrices: dict[str, np.ndarray] = {}  # static object -> its matrix_world when refined
-        self._refining: dict = {PORTALS: self._pool.submit(self._refine_portals, portals)} \
-            if len(portals.mesh.triangles) else {}  # part key -> Future
+        self._refining: dict = {PORTALS: self._pool.submit(self._refine_portals, portals)} if seen else {}
         self._edited: dict[str, _Edited] = {}
         diffuse = scn.diffuse_objects(context)
         statics = [ob for ob in diffuse if not ob.reflmorph.dynamic]
@@ -210,7 +210,8 @@ class ReflectionView:
     @property
     def description(self) -> str:
         culled = f"; {self.culled_share:.0%} of static triangles culled (no mirror shows them)" if self.refined else ""
-        waiting = f"; refining {len(self._refining)} static parts" if self._refining else ""
+        n = len(self._refining)
+        waiting = f"; refining {n} static part{'s' if n > 1 else ''}" if n else ""
         return self.scene.description + culled + waiting
 
     @property

@@ -272,7 +272,7 @@ def _build(scene, folder, grid, digest, pending, stats, total, workers, progress
 
 def _manifest(grid, settings, box, reflectors, pieces, digest, stats: dict[int, dict]) -> dict:
     entries = [{"index": k, "file": cachefile.location_name(k), "bytes": stats[k]["bytes"], "layers": stats[k]["layers"],
-                "portals": stats[k]["portals"],                "file_bytes": stats[k]["file_bytes"], "sha256": stats[k]["sha256"],
+                "portals": stats[k]["portals"], "file_bytes": stats[k]["file_bytes"], "sha256": stats[k]["sha256"],
                 "rays_per_leaf_avg": stats[k]["rays_per_leaf_avg"], "rays_per_leaf_max": stats[k]["rays_per_leaf_max"],
                 "seconds": stats[k].get("seconds")} for k in sorted(stats)]
     return {

@@ -317,6 +317,9 @@ def _meta(a, loc: LocationReader, member, plane):
     if record["index"] != loc.index:
         raise CorruptCacheError(f"cache file {loc.name} holds location {record['index']}, not {loc.index} "
                                 "(renamed or copied?); rebuild the cache")
+    portals = record["stats"]["portals"]
+    if portals != sorted(set(portals)) or any(k >= loc.sizes["C"] for k in portals):
+        loc.bad(member, f"lists portals {show(portals)}, not distinct charts of the cache's {loc.sizes['C']}")
     loc.meta = record
 
 
