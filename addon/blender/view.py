@@ -134,11 +134,11 @@ class ReflectionView:
         # first, like an object.
         portals = Geometry(_portals(pieces, self.cache.portals),
                            [Surface(portal=int(k)) for k in charts.portal_ids(pieces)])
-        seen = len(portals.mesh.triangles) > 0
-        self.static: dict = {PORTALS: portals} if seen else {}  # part key -> Geometry drawn as static
+        any_portal = len(portals.mesh.triangles) > 0
+        self.static: dict = {PORTALS: portals} if any_portal else {}  # part key -> Geometry drawn as static
         self.refined: dict[str, Refined] = {}  # static object -> what its refinement did
         self._matrices: dict[str, np.ndarray] = {}  # static object -> its matrix_world when refined
-        self._refining: dict = {PORTALS: self._pool.submit(self._refine_portals, portals)} if seen else {}
+        self._refining: dict = {PORTALS: self._pool.submit(self._refine_portals, portals)} if any_portal else {}
         self._edited: dict[str, _Edited] = {}
         diffuse = scn.diffuse_objects(context)
         statics = [ob for ob in diffuse if not ob.reflmorph.dynamic]
