@@ -83,6 +83,9 @@ def parser() -> argparse.ArgumentParser:
     b.add_argument("--ray-map", type=lambda t: _number(t, int), help="pixels per side of each ray map")
     b.add_argument("--depth", type=lambda t: _number(t, int), help="octree depth")
     b.add_argument("--bounces", type=lambda t: _number(t, int))
+    b.add_argument("--seed-stride", type=lambda t: _number(t, int),
+                   help="one octree seed ray per k x k ray-map texels (default 8; 2 finds more of a curved "
+                        "mirror's images, about twice the cache)")
     b.add_argument("--out", help="cache folder (default: <blend name>.reflmorph next to it)")
     r = sub.add_parser("render", help="render the scene camera through the add-on's drawing path (offscreen)")
     r.add_argument("blend", nargs="?")
@@ -143,7 +146,7 @@ def _info(path) -> int:
     print(f"{path}: {cache.grid.count} locations, grid {cache.grid.shape} from {cache.grid.lo.round(3).tolist()} "
           f"to {cache.grid.hi.round(3).tolist()}")
     print(f"  ray map {cache.settings.ray_map}^2, octree depth {cache.settings.octree_depth}, "
-          f"{cache.settings.bounces} bounce(s); layers {cache.layers}")
+          f"{cache.settings.bounces} bounce(s), seed stride {cache.settings.seed_stride}; layers {cache.layers}")
     print(f"  {s['bytes_per_location'] / 1e6:.2f} MB per location, {s['rays_per_leaf_avg']:.1f} rays per leaf "
           f"(max {s['rays_per_leaf_max']})")
     return 0

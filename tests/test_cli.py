@@ -34,12 +34,12 @@ def test_build_info_render(tmp_path):
     grid = ["--grid-lo", "4.8,-0.2,0.2", "--grid-hi", "5.2,0.2,0.6", "--grid-shape", "2,2,2"]
     r = _run("build", blend, *grid, cwd=tmp_path)
     assert r.returncode == 2 and "no reflector" in r.stderr  # nothing tagged yet
-    r = _run("build", blend, "--reflectors", "Mirror", *grid, "--ray-map", "64", cwd=tmp_path)
+    r = _run("build", blend, "--reflectors", "Mirror", *grid, "--ray-map", "64", "--seed-stride", "4", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     assert "8/8 locations" in r.stderr and "cache ready" in r.stdout
     cache = tmp_path / "cli.reflmorph"
     r = _run("info", cache, cwd=tmp_path)
-    assert r.returncode == 0 and "8 locations" in r.stdout and "ray map 64^2" in r.stdout
+    assert r.returncode == 0 and "8 locations" in r.stdout and "ray map 64^2" in r.stdout and "seed stride 4" in r.stdout
     # The tags given on the command line were not saved: render uses the cache's reflectors, and says so.
     r = _run("render", blend, "--out", tmp_path / "frame.png", "--resolution", "128x96", cwd=tmp_path)
     assert r.returncode == 0 and "using the cache's Mirror" in r.stdout, r.stderr

@@ -65,6 +65,8 @@ CASES = [
                             ("--bounces", "100", "bounces must be"), ("--depth", "0", "octree depth must be from 1 to 8"),
                             ("--depth", "99", "octree depth must be"), ("--ray-map", "1.5", "'1.5' is not a whole number"),
                             ("--grid-shape", "2.5,2,2", "'2.5' is not a whole number"),
+                            ("--seed-stride", "0", "seed stride must be from 1 to 16"),
+                            ("--seed-stride", "17", "seed stride must be from 1 to 16"),
                             ("--workers", "0", "workers must be from 1")]],
     # 4. Objects that are no reflectors are named; curves, surfaces, metaballs and text are converted.
     ("4 a camera", ["build", "{blend}", "--reflectors", "Mirror,Camera", *GRID], None, 2, "'Camera' is a camera"),

@@ -71,7 +71,8 @@ def _tag_reflectors(context, names_text: str):
 
 def _settings_given(args) -> dict:
     return {prop: getattr(args, key) for key, prop in (("ray_map", "ray_map"), ("depth", "octree_depth"),
-                                                       ("bounces", "bounces")) if getattr(args, key, None) is not None}
+                                                       ("bounces", "bounces"), ("seed_stride", "seed_stride"))
+            if getattr(args, key, None) is not None}
 
 
 def _grid_given(args) -> Grid | None:
