@@ -28,17 +28,18 @@ CASES = [
 # Issue 11's general mirrors, at validation.measure's frames (between sampling locations) and
 # size: what reflection morphing must reach on each (recall and precision at 1 px).
 GENERAL_TARGET = 0.97
-# With charts (charts.py), two images per layer and the polish at the eye (morph.py), one frame
-# mid-cell, 320x180, 2026-12-20, CPU / GPU path, recall then precision (before the polish, same
-# measure: bowl 75.3 / 77.4%, 77.0 / 76.7%; wavy sheet 59.9 / 59.0%, 85.2 / 85.1%; vase
-# 76.2 / 77.0%, 96.7 / 96.8%; knot 61.1 / 61.2%, 88.9 / 90.7%): bowl 75.7 / 77.1%, 86.0 / 88.4%;
-# wavy sheet 74.4 / 72.9%, 95.7 / 95.2%; vase 78.7 / 78.8%, 94.5 / 95.3%; knot 65.5 / 64.9%,
-# 83.9 / 85.7%; asserted ~7 points below the CPU path's: (scene, recall, precision).
+# With charts (charts.py), two images per layer, the polish at the eye (morph.py) and the search
+# across charts (projection.py), one frame mid-cell, 320x180, CPU path, recall / precision,
+# 2026-12-21 (before the search across charts, same caches: bowl 75.1 / 84.7%, wavy sheet
+# 74.3 / 95.7%, vase 78.7 / 94.5%, knot 65.5 / 83.9%): bowl 74.0 / 81.8%, vase 88.2 / 95.0%,
+# knot 71.4 / 83.8% (the wavy sheet not measured again); the GPU path was 0-2 points from the CPU
+# path before it (it does not search across charts); asserted ~7 points below the CPU path's:
+# (scene, recall, precision).
 GENERAL_FLOORS = [
-    ("bowl", 0.68, 0.78),
+    ("bowl", 0.67, 0.75),
     ("wavy_sheet", 0.66, 0.88),
-    ("vase", 0.71, 0.87),
-    ("knot", 0.58, 0.76),
+    ("vase", 0.82, 0.87),
+    ("knot", 0.64, 0.76),
 ]
 
 

@@ -159,3 +159,41 @@ def test_mid_cell_morph_shows_the_images_the_eye_sees(tmp_path):
     assert seen > 2_000
     assert agree >= 0.97 * seen, (agree, seen)  # recall, at a tenth of a pixel
     assert agree >= 0.93 * shown, (agree, shown)  # precision
+
+
+def test_an_image_on_a_neighbours_margin_is_shown_by_its_own_chart(tmp_path):
+    """A chart's margin is its neighbours' own mirror: where one chart's answer lies on its
+    margin, on the mirror as another chart's map shows it (the same ray of the same eye), that
+    chart has an image of the point too, although its own seeds may not have reached the point
+    (sparse seeds here, one per 16 x 16 rays: without the search across charts 1.7% lack it,
+    0.1% with)."""
+    from addon.core import projection
+
+    bowl = _hemisphere_inside()
+    box = (np.array([-4.0, -4.0, -2.0]), np.array([4.0, 4.0, 6.0]))
+    grid = Grid([0.2, 0.0, 3.8], [0.4, 0.2, 4.0], (2, 2, 2))
+    settings = BuildSettings(ray_map=128, bounces=1, seed_stride=16)
+    cache = build_cache([bowl], [], grid, settings, tmp_path / "bowl.reflmorph", box=box)
+    projector = cache.location(0)
+    X = np.random.default_rng(13).uniform([-1.4, -1.4, -1.4], [1.4, 1.4, 1.0], (3_000, 3))
+    shown = {}
+    for p in projector.project(X):
+        shown.setdefault(p.layer, []).append(p)
+    eye = projector.rays.eye
+    checked = lacking = 0
+    for l, layer in enumerate(projector.layers):
+        cam = projector.rays.cameras[layer[0]]
+        has = np.logical_or.reduce([p.valid for p in shown[layer]])
+        for other in (p for key, ps in shown.items() if key != layer for p in ps):
+            rows = np.nonzero(other.valid)[0]
+            rows = rows[projector._on_margin(other.pixel[rows], other.layer[0])]
+            A = other.reflection_point[rows]
+            ci, cj, front = cam.project(A)
+            pt = projection.patch_point(projector.patches, l, ci, cj)
+            with np.errstate(invalid="ignore"):
+                gap = np.linalg.norm(pt.S.T - A, axis=1) / np.linalg.norm(A - eye, axis=1)
+            same_ray = rows[front & pt.ok & (gap <= projection.CROSS_SHARE / 2)]
+            checked += len(same_ray)
+            lacking += (~has[same_ray]).sum()
+    assert checked > 1_000, checked
+    assert lacking <= 0.01 * checked, (lacking, checked)

@@ -4,8 +4,9 @@ For a point P and a layer, find continuous ray-map coordinates (ci, cj) and a di
     S(ci, cj) + t R(ci, cj) = P
 on the bilinear ray patches (patches.py): three equations, three unknowns, solved by Newton's
 method from the closest seed ray of P's octree leaf (or from a guess, e.g. the answer at a
-neighbouring location). The answer is exact up to the ray map's interpolation, not snapped to
-a ray. A point is valid in a layer when the solution lies on a valid patch of that layer and
+neighbouring location, or the ray of a neighbouring chart's answer on that chart's margin,
+which is this chart's own piece of the mirror). The answer is exact up to the ray map's
+interpolation, not snapped to a ray. A point is valid in a layer when the solution lies on a valid patch of that layer and
 on the segment (between its start on the reflector and its end on the box or next mirror).
 
 A layer may show a point more than once: where the reflection folds (a concave part's caustic,
@@ -56,6 +57,10 @@ TRIVIAL_SHARE = 1e-3
 NEAR_SHARE = 0.1
 # Answers per layer and point: one per orientation of the reflection map (see the docstring).
 IMAGES = 2
+# A chart's ray shows another layer's reflection point when it meets the mirror this close to
+# it, as a share of the point's distance from the eye (a few rays of a map; another part of
+# the mirror along the same ray lies much further).
+CROSS_SHARE = 2e-3
 # A point without an image tries the answers of this many points of its octree leaf that have
 # one (the nearest of them): a neighbour's image is a Newton step or two from its own.
 MATES = 8
@@ -291,7 +296,9 @@ class LocationProjector:
         same leaf that has it (a seed's tube may miss a point where the rays fan out, a
         neighbour's answer lies a step away); in a first-bounce layer a point with no image,
         failing that, starts from its own place in the map (a point next to the mirror is
-        nearly its own reflection). An answer fills the slot of the image it converged to.
+        nearly its own reflection); a first-bounce layer still without an image of a point
+        starts from the ray that shows another chart's answer on its margin (_across_charts).
+        An answer fills the slot of the image it converged to.
         ``owner`` (N,) names the reflector each point lies on (-1: none); in a layer that ends
         on that reflector the point's trivial solution is not kept (the renderer draws
         reflectors in reflections, as portals).
@@ -299,9 +306,10 @@ class LocationProjector:
         P = np.asarray(points, np.float64)
         n = len(P)
         leaves = self.octree.locate(P)  # once for every layer
-        out = []
+        solved = []
         for l, layer in enumerate(self.layers):
             images = [_Solution.empty(n) for _ in range(IMAGES)]
+            solved.append(images)
             for image in range(IMAGES):
                 start = guesses.get((layer, image)) if guesses else None
                 if start is not None:
@@ -330,7 +338,10 @@ class LocationProjector:
                 last = last[front]
                 here = np.stack([ci[front], cj[front]], axis=1).astype(np.float32)
                 _fill(images, last, self._solve(P[last], l, here))
-            for image, res in enumerate(images):
+        self._across_charts(P, solved)
+        out = []
+        for l, layer in enumerate(self.layers):
+            for image, res in enumerate(solved[l]):
                 res = self._own_images(P, l, res, image, leaves)
                 if owner is not None:
                     # Any reflector, not only the layer's last: a chart's map sees its neighbours' margins.
@@ -338,6 +349,37 @@ class LocationProjector:
                     res.valid &= ~((np.asarray(owner) >= 0) & (res.along < trivial))
                 out.append(res.to_projection(layer, self.rays.eye, image))
         return out
+
+    def _across_charts(self, P, solved: list[list[_Solution]]):
+        """First-bounce images a chart finds on its margin, looked for in each chart that
+        lacks them: the margin is a neighbour's own part of the mirror, where the neighbour's
+        search may have found no start (its seeds' tubes miss the point). Where a first-bounce
+        layer's map shows the mirror point of such an answer (the same ray of the same eye:
+        CROSS_SHARE), Newton starts from that ray, a step from the answer. Answers off the
+        margins are not passed on (passed on too, they filled 1.28% instead of 0.84% of the
+        shipped torus' sky pixels). ``solved``: per layer, its images."""
+        first = [l for l, layer in enumerate(self.layers) if len(layer) == 1]
+        for l in first:
+            images = solved[l]
+            lacking = ~np.logical_or.reduce([s.valid for s in images])
+            cam = self.rays.cameras[self.layers[l][0]]
+            start = np.full((len(P), 2), np.nan, np.float32)
+            for m in first:
+                k = self.layers[m][0]
+                for other in solved[m] if m != l and k in self.margin else ():
+                    rows = np.nonzero(lacking & other.valid & np.isnan(start[:, 0]))[0]
+                    rows = rows[self._on_margin(other.pixel[rows], k)]
+                    if len(rows) == 0:
+                        continue
+                    A = other.reflection_point[rows]
+                    ci, cj, front = cam.project(A)
+                    pt = patch_point(self.patches, l, ci, cj)
+                    with np.errstate(invalid="ignore"):
+                        near = np.sqrt(_sum_rows((pt.S.T - A) ** 2)) <= CROSS_SHARE * np.sqrt(_sum_rows((A - self.rays.eye) ** 2))
+                    ok = front & pt.ok & near
+                    start[rows[ok]] = np.stack([ci[ok], cj[ok]], axis=1)
+            run = np.nonzero(np.isfinite(start[:, 0]))[0]
+            _fill(images, run, self._solve(P[run], l, start[run]))
 
     def _own_images(self, P, l, res: _Solution, image: int, leaves) -> _Solution:
         """Answers on a chart's margin replaced by the chart's own image where it has one.
@@ -395,6 +437,10 @@ def _mate_starts(P, leaves, sol: _Solution, missing) -> np.ndarray:
     best, _ = ragged.argmin(np.einsum("ij,ij->i", d, d), pair, len(missing))
     start[missing] = sol.pixel[mate[best]]
     return start
+
+
+def _sum_rows(x):
+    return np.einsum("ij,ij->i", x, x)
 
 
 def _fill(images: list[_Solution], rows, sol: _Solution):
