@@ -6,8 +6,9 @@ on the bilinear ray patches (patches.py): three equations, three unknowns, solve
 method from the closest seed ray of P's octree leaf (or from a guess, e.g. the answer at a
 neighbouring location, or the ray of a neighbouring chart's answer on that chart's margin,
 which is this chart's own piece of the mirror). The answer is exact up to the ray map's
-interpolation, not snapped to a ray. A point is valid in a layer when the solution lies on a valid patch of that layer and
-on the segment (between its start on the reflector and its end on the box or next mirror).
+interpolation, not snapped to a ray. A point is valid in a layer when the solution lies on a
+valid patch of that layer and on the segment (between its start on the reflector and its end
+on the box or next mirror).
 
 A layer may show a point more than once: where the reflection folds (a concave part's caustic,
 a saddle's rim) two images of opposite orientation meet inside one chart. Each solution has an
