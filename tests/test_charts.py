@@ -163,10 +163,10 @@ def test_mid_cell_morph_shows_the_images_the_eye_sees(tmp_path):
 
 def test_an_image_on_a_neighbours_margin_is_shown_by_its_own_chart(tmp_path):
     """A chart's margin is its neighbours' own mirror: where one chart's answer lies on its
-    margin, on the mirror as another chart's map shows it (the same ray of the same eye), that
-    chart has an image of the point too, although its own seeds may not have reached the point
-    (sparse seeds here, one per 16 x 16 rays: without the search across charts 1.7% lack it,
-    0.1% with)."""
+    margin, on the mirror as another chart's map shows it (the same ray of the same eye, within
+    half of projection.CROSS_PIXELS ray spacings), that chart has an image of the point too,
+    although its own seeds may not have reached the point (sparse seeds here, one per 16 x 16
+    rays: without the search across charts 1.8% lack it, 0.3% with)."""
     from addon.core import projection
 
     bowl = _hemisphere_inside()
@@ -179,7 +179,6 @@ def test_an_image_on_a_neighbours_margin_is_shown_by_its_own_chart(tmp_path):
     shown = {}
     for p in projector.project(X):
         shown.setdefault(p.layer, []).append(p)
-    eye = projector.rays.eye
     checked = lacking = 0
     for l, layer in enumerate(projector.layers):
         cam = projector.rays.cameras[layer[0]]
@@ -190,9 +189,10 @@ def test_an_image_on_a_neighbours_margin_is_shown_by_its_own_chart(tmp_path):
             A = other.reflection_point[rows]
             ci, cj, front = cam.project(A)
             pt = projection.patch_point(projector.patches, l, ci, cj)
+            gap = pt.S - A.T
+            spacing = np.maximum(projection.dot(pt.Su, pt.Su), projection.dot(pt.Sv, pt.Sv))
             with np.errstate(invalid="ignore"):
-                gap = np.linalg.norm(pt.S.T - A, axis=1) / np.linalg.norm(A - eye, axis=1)
-            same_ray = rows[front & pt.ok & (gap <= projection.CROSS_SHARE / 2)]
+                same_ray = rows[front & pt.ok & (projection.dot(gap, gap) <= (projection.CROSS_PIXELS / 2) ** 2 * spacing)]
             checked += len(same_ray)
             lacking += (~has[same_ray]).sum()
     assert checked > 1_000, checked

@@ -58,10 +58,13 @@ TRIVIAL_SHARE = 1e-3
 NEAR_SHARE = 0.1
 # Answers per layer and point: one per orientation of the reflection map (see the docstring).
 IMAGES = 2
-# A chart's ray shows another layer's reflection point when it meets the mirror this close to
-# it, as a share of the point's distance from the eye (a few rays of a map; another part of
-# the mirror along the same ray lies much further).
-CROSS_SHARE = 2e-3
+# A chart's ray shows another chart's reflection point A when it meets the mirror within this
+# many of its ray spacings (|dS/dci|, |dS/dcj|) of A. Measured on the vase, the rays through
+# such points meet the mirror either within 8 spacings (the same point, interpolated by two
+# maps: 92% of the searches from there converge) or beyond 16 (another part of the mirror on
+# that ray: 12% converge, and let through they filled 3.3% instead of 0.9% of the shipped
+# torus' sky pixels).
+CROSS_PIXELS = 8.0
 # A point without an image tries the answers of this many points of its octree leaf that have
 # one (the nearest of them): a neighbour's image is a Newton step or two from its own.
 MATES = 8
@@ -355,30 +358,35 @@ class LocationProjector:
         """First-bounce images a chart finds on its margin, looked for in each chart that
         lacks them: the margin is a neighbour's own part of the mirror, where the neighbour's
         search may have found no start (its seeds' tubes miss the point). Where a first-bounce
-        layer's map shows the mirror point of such an answer (the same ray of the same eye:
-        CROSS_SHARE), Newton starts from that ray, a step from the answer. Answers off the
-        margins are not passed on (passed on too, they filled 1.28% instead of 0.84% of the
-        shipped torus' sky pixels). ``solved``: per layer, its images."""
+        layer's ray through the answer's mirror point meets the mirror within CROSS_PIXELS ray
+        spacings of it (the same ray of the same eye), Newton starts from that ray, a step from
+        the answer. Answers off the margins are not passed on (passed on too, they filled 1.28%
+        instead of 0.84% of the shipped torus' sky pixels). ``solved``: per layer, its images."""
         first = [l for l, layer in enumerate(self.layers) if len(layer) == 1]
+        passed = []  # (layer, rows, their mirror points (3, n)) answered on a margin
+        for m in first:
+            k = self.layers[m][0]
+            for other in solved[m] if k in self.margin else ():
+                rows = np.nonzero(other.valid)[0]
+                rows = rows[self._on_margin(other.pixel[rows], k)]
+                passed.append((m, rows, other.reflection_point[rows].T))
         for l in first:
             images = solved[l]
             lacking = ~np.logical_or.reduce([s.valid for s in images])
             cam = self.rays.cameras[self.layers[l][0]]
             start = np.full((len(P), 2), np.nan, np.float32)
-            for m in first:
-                k = self.layers[m][0]
-                for other in solved[m] if m != l and k in self.margin else ():
-                    rows = np.nonzero(lacking & other.valid & np.isnan(start[:, 0]))[0]
-                    rows = rows[self._on_margin(other.pixel[rows], k)]
-                    if len(rows) == 0:
-                        continue
-                    A = other.reflection_point[rows]
-                    ci, cj, front = cam.project(A)
-                    pt = patch_point(self.patches, l, ci, cj)
-                    with np.errstate(invalid="ignore"):
-                        near = np.sqrt(_sum_rows((pt.S.T - A) ** 2)) <= CROSS_SHARE * np.sqrt(_sum_rows((A - self.rays.eye) ** 2))
-                    ok = front & pt.ok & near
-                    start[rows[ok]] = np.stack([ci[ok], cj[ok]], axis=1)
+            for m, rows, A in passed:
+                keep = lacking[rows] & np.isnan(start[rows, 0])
+                if m == l or not keep.any():
+                    continue
+                rows, A = rows[keep], A[:, keep]
+                ci, cj, front = cam.project(A.T)
+                pt = patch_point(self.patches, l, ci, cj)
+                gap = pt.S - A
+                with np.errstate(invalid="ignore"):
+                    near = dot(gap, gap) <= CROSS_PIXELS ** 2 * np.maximum(dot(pt.Su, pt.Su), dot(pt.Sv, pt.Sv))
+                ok = front & pt.ok & near
+                start[rows[ok]] = np.stack([ci[ok], cj[ok]], axis=1)
             run = np.nonzero(np.isfinite(start[:, 0]))[0]
             _fill(images, run, self._solve(P[run], l, start[run]))
 
@@ -438,10 +446,6 @@ def _mate_starts(P, leaves, sol: _Solution, missing) -> np.ndarray:
     best, _ = ragged.argmin(np.einsum("ij,ij->i", d, d), pair, len(missing))
     start[missing] = sol.pixel[mate[best]]
     return start
-
-
-def _sum_rows(x):
-    return np.einsum("ij,ij->i", x, x)
 
 
 def _fill(images: list[_Solution], rows, sol: _Solution):
