@@ -31,10 +31,10 @@ GENERAL_TARGET = 0.97
 # With charts (charts.py), two images per layer, the polish at the eye (morph.py) and the search
 # across charts (projection.py), one frame mid-cell, 320x180, CPU path, recall / precision,
 # 2026-12-21 (before the search across charts, same caches: bowl 75.1 / 84.7%, wavy sheet
-# 74.3 / 95.7%, vase 78.7 / 94.5%, knot 65.5 / 83.9%): bowl 74.0 / 81.8%, vase 88.2 / 95.0%,
-# knot 71.4 / 83.8% (the wavy sheet not measured again); the GPU path was 0-2 points from the CPU
-# path before it (it does not search across charts); asserted ~7 points below the CPU path's:
-# (scene, recall, precision).
+# 74.3 / 95.7%, vase 78.7 / 94.5%, knot 65.5 / 83.9%): bowl 74.0 / 81.9%, wavy sheet
+# 74.3 / 95.7%, vase 88.1 / 95.0%, knot 71.8 / 83.3%; the GPU path (the search through its seed
+# grid): bowl 77.0 / 85.7%, wavy sheet 72.9 / 95.1%, vase 88.2 / 95.6%, knot 71.2 / 83.7%;
+# asserted ~7 points below the CPU path's: (scene, recall, precision).
 GENERAL_FLOORS = [
     ("bowl", 0.67, 0.75),
     ("wavy_sheet", 0.66, 0.88),
