@@ -33,7 +33,8 @@ if __name__ == "__main__":
 
 # A first-bounce image this close to the pixel (pixels) explains it as far as projection goes.
 NEAR_PX = 1.5
-# Candidate triangles per point when finding the one that holds it (by centroid distance).
+# Candidate triangles per point when finding the one that holds it: those whose bounding circle
+# (about the centroid) comes nearest the point, so a large triangle among small ones is one.
 CANDIDATES = 16
 
 
@@ -152,10 +153,12 @@ def _why_not_drawn(cache, part, cell, Q, keys) -> np.ndarray:
 def _holding_triangle(V, T, Q) -> np.ndarray:
     """Index of a triangle of (V, T) that holds each point of Q (-1: none among the nearest)."""
     centroids = V[T].mean(axis=1)
+    radius = np.sqrt(((V[T] - centroids[:, None]) ** 2).sum(-1).max(axis=1))
     out = np.full(len(Q), -1)
     for a in range(0, len(Q), 32):
         q = Q[a:a + 32]
-        near = np.argpartition(((q[:, None] - centroids[None]) ** 2).sum(-1), CANDIDATES, axis=1)[:, :CANDIDATES]
+        gap = np.sqrt(((q[:, None] - centroids[None]) ** 2).sum(-1)) - radius
+        near = np.argpartition(gap, CANDIDATES, axis=1)[:, :CANDIDATES]
         for k in range(CANDIDATES):
             tri = T[near[:, k]]
             o, u, v = V[tri[:, 0]], V[tri[:, 1]] - V[tri[:, 0]], V[tri[:, 2]] - V[tri[:, 0]]
