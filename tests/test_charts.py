@@ -189,10 +189,7 @@ def test_an_image_on_a_neighbours_margin_is_shown_by_its_own_chart(tmp_path):
             A = other.reflection_point[rows]
             ci, cj, front = cam.project(A)
             pt = projection.patch_point(projector.patches, l, ci, cj)
-            gap = pt.S - A.T
-            spacing = np.maximum(projection.dot(pt.Su, pt.Su), projection.dot(pt.Sv, pt.Sv))
-            with np.errstate(invalid="ignore"):
-                same_ray = rows[front & pt.ok & (projection.dot(gap, gap) <= (projection.CROSS_PIXELS / 2) ** 2 * spacing)]
+            same_ray = rows[front & pt.ok & projection.meets_near(pt, A.T, projection.CROSS_PIXELS / 2)]
             checked += len(same_ray)
             lacking += (~has[same_ray]).sum()
     assert checked > 1_000, checked

@@ -10,9 +10,9 @@ put in the first class that explains it:
 - ``no image``: no layer of that location has an image of Cycles' point there;
 - ``later bounce``: only a later-bounce layer's image lies within 1.5 px;
 - ``image elsewhere``: images exist, none within 1.5 px (the projection or the ray field);
-- with a first-bounce image within 1.5 px (``first bounce, moving`` for a moving object), why the triangle of the object's refined mesh that
-  holds the point is not drawn: ``vertex unseen`` (a vertex has no image in that layer at
-  some corner of the cell), ``torn at a corner`` or ``torn at the centre`` (its vertices lie
+- with a first-bounce image within 1.5 px (``first bounce, moving`` for a moving object), why
+  the triangle of the object's refined mesh that holds the point is not drawn: ``vertex
+  unseen`` (a vertex has no image in that layer at some corner of the cell), ``torn at a corner`` or ``torn at the centre`` (its vertices lie
   further apart than subdivision.STRADDLE_PIXELS in a corner's map, or in the blend at the
   cell's centre: cpu_path's plan), or ``kept, not drawn`` (the mirror's id pass or the depth
   test took it).
@@ -57,8 +57,8 @@ def losses(name: str, frame: int, folder: Path, size=(320, 180)) -> Counter:
     scene = context.scene
     scene.frame_set(frame)
     cam = scene.camera
-    eye = np.array(cam.matrix_world.translation)
-    node = int(cache.locate(eye).corners[np.argmax(cache.locate(eye).weights)])
+    framed = cache.locate(np.array(cam.matrix_world.translation))
+    node = int(framed.corners[np.argmax(framed.weights)])
     cam.animation_data_clear()
     cam.location = Vector(cache.grid.locations()[node].tolist())
     context.view_layer.update()

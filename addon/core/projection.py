@@ -382,10 +382,7 @@ class LocationProjector:
                 rows, A = rows[keep], A[:, keep]
                 ci, cj, front = cam.project(A.T)
                 pt = patch_point(self.patches, l, ci, cj)
-                gap = pt.S - A
-                with np.errstate(invalid="ignore"):
-                    near = dot(gap, gap) <= CROSS_PIXELS ** 2 * np.maximum(dot(pt.Su, pt.Su), dot(pt.Sv, pt.Sv))
-                ok = front & pt.ok & near
+                ok = front & pt.ok & meets_near(pt, A)
                 start[rows[ok]] = np.stack([ci[ok], cj[ok]], axis=1)
             run = np.nonzero(np.isfinite(start[:, 0]))[0]
             _fill(images, run, self._solve(P[run], l, start[run]))
@@ -509,6 +506,14 @@ def patch_point(table: PatchTable, layer: int, ci, cj) -> PatchPoint:
         inside = (fu >= -EDGE_TOLERANCE) & (fu <= 1 + EDGE_TOLERANCE) & (fv >= -EDGE_TOLERANCE) & (fv <= 1 + EDGE_TOLERANCE)
     return PatchPoint(S, Su, Sv, R, Ru, Rv, _scalar_patch(table.aux, 0, cell, fu, fv),
                       _scalar_patch(table.aux, 4, cell, fu, fv), table.valid[cell] & inside, cell, fu, fv)
+
+
+def meets_near(pt: PatchPoint, A, spacings: float = CROSS_PIXELS) -> np.ndarray:
+    """(n,) bool: the patch's mirror point lies within ``spacings`` of its ray spacings
+    (|dS/dci|, |dS/dcj|) of the points ``A`` (3, n); False where the patch is not finite."""
+    gap = pt.S - A
+    with np.errstate(invalid="ignore"):
+        return dot(gap, gap) <= spacings ** 2 * np.maximum(dot(pt.Su, pt.Su), dot(pt.Sv, pt.Sv))
 
 
 def dot(a, b):
