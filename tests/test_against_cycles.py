@@ -28,16 +28,16 @@ CASES = [
 # Issue 11's general mirrors, at validation.measure's frames (between sampling locations) and
 # size: what reflection morphing must reach on each (recall and precision at 1 px).
 GENERAL_TARGET = 0.97
-# With charts (charts.py), two images per layer, the polish at the eye (morph.py) and the search
-# across charts (projection.py), one frame mid-cell, 320x180, CPU path, recall / precision,
-# 2026-12-21 (before the search across charts, same caches: bowl 75.1 / 84.7%, wavy sheet
-# 74.3 / 95.7%, vase 78.7 / 94.5%, knot 65.5 / 83.9%): bowl 74.0 / 81.9%, wavy sheet
-# 74.3 / 95.7%, vase 88.1 / 95.0%, knot 71.8 / 83.3%; the GPU path (the search through its seed
-# grid): bowl 77.0 / 85.7%, wavy sheet 72.9 / 95.1%, vase 88.2 / 95.6%, knot 71.2 / 83.7%;
-# asserted ~7 points below the CPU path's: (scene, recall, precision).
+# With charts (charts.py), two images per layer, the polish at the eye (morph.py), the search
+# across charts (projection.py) and vertices settled on an image's edge (morph.py), one frame
+# mid-cell, 320x180, CPU path, recall / precision, 2026-12-22 (before settling, same caches:
+# bowl 74.0 / 81.9%, wavy sheet 74.3 / 95.7%, vase 88.1 / 95.0%, knot 71.8 / 83.3%): bowl
+# 74.1 / 81.0%, wavy sheet 83.0 / 91.6%, vase 88.0 / 95.0%, knot 71.9 / 82.9%; the GPU path (the
+# search through its seed grid): bowl 77.1 / 86.2%, wavy sheet 81.1 / 91.4%, vase 88.0 / 95.6%, knot
+# 71.2 / 83.7%; asserted ~7 points below the CPU path's: (scene, recall, precision).
 GENERAL_FLOORS = [
     ("bowl", 0.67, 0.75),
-    ("wavy_sheet", 0.66, 0.88),
+    ("wavy_sheet", 0.76, 0.85),
     ("vase", 0.82, 0.87),
     ("knot", 0.64, 0.76),
 ]

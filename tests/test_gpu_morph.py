@@ -23,6 +23,7 @@ def test_per_vertex_equals_numpy(tmp_path):
     from addon.blender import scene as scn
     from addon.blender.gpu.textures import read_rows
     from addon.blender.view import ReflectionView
+    from addon.core.gpu_data import SETTLED
     from addon.core.gpu_layout import MORPHED_VERTEX
 
     cache = scn.open_current_cache(bpy.context)
@@ -47,10 +48,10 @@ def test_per_vertex_equals_numpy(tmp_path):
                 if ref is None:  # an image numpy finds nowhere (a seed of it at the rim): none here either
                     assert (got["seen"] > 0.5).mean() < 1e-2
                     continue
-                by_key.setdefault(key, []).append((got["virtual_point"], got["seen"] > 0.5, ref.virtual_point,
-                                                   ref.valid, share))
+                by_key.setdefault(key, []).append((got["virtual_point"], got["seen"] == 1.0, ref.virtual_point,
+                                                   ref.valid, share, got["seen"] == SETTLED, ref.settled))
         for key, parts in by_key.items():
-            got, seen, ref, valid, share = (np.concatenate(x) for x in zip(*parts))
+            got, seen, ref, valid, share, settled, ref_settled = (np.concatenate(x) for x in zip(*parts))
             if key[1] > 0:  # a convex mirror's other image: stray points at the rim (the halo)
                 assert valid.sum() + seen.sum() < 0.03 * len(valid)
                 continue
@@ -58,6 +59,9 @@ def test_per_vertex_equals_numpy(tmp_path):
             clear = share > 0.7
             agree = (seen == valid)[clear].mean()
             assert agree >= 0.99, agree
+            # Settled alike (on the sphere's rim: points just past it, whose ray passes near them).
+            assert (settled == ref_settled)[clear].mean() >= 0.99
+            assert (settled & ref_settled).sum() >= 0.5 * ref_settled.sum()  # 2-4 of 3-4 on this sphere's rim
             both = seen & valid
             err = np.linalg.norm(got[both] - ref[both], axis=1)
             assert np.median(err) < 1e-5  # float32 round-off

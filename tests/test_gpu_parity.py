@@ -222,6 +222,31 @@ def test_harness_sees_a_changed_numpy_constant(harness, locations, monkeypatch):
     assert _newton(harness, locations, 1, constants) < AGREE
 
 
+def _eye_vectors(locations, rng, off: float = 0.0):
+    """Test vectors at the eye: points on the rays the sphere's map reflects for an eye a cell
+    away from its location, at a random distance, pushed sideways by up to ``off`` ray spacings,
+    and starts a little off their rays' map coordinates. Returns the map's table, its location,
+    the eye, the points and the starts."""
+    from addon.core import projection
+
+    projector = locations["sphere"]
+    table, location = projector.patches, projector.rays.eye
+    n1 = table.size - 1
+    cells = rng.choice(np.nonzero(table.valid[:n1 * n1])[0], 3000)
+    at = np.stack([cells // n1, cells % n1], 1) + rng.uniform(0.1, 0.9, (len(cells), 2))
+    eye = location + np.array([0.2, -0.25, 0.15])
+    S, Su, Sv, R, Ru, Rv = projection._patch(table.hot, *projection._cell(table, 0, at[:, 0].astype(np.float32),
+                                                                          at[:, 1].astype(np.float32)))
+    R_eye = projection.seen_from(S, Su, Sv, R, Ru, Rv, location.astype(np.float32), eye.astype(np.float32))[3]
+    point = (S + rng.uniform(0.5, 4.0, len(cells)) * R_eye).T.astype(np.float64)
+    if off > 0:
+        side = np.cross(R_eye.T, rng.normal(size=(len(cells), 3)))
+        spacing = np.sqrt(projection.dot(Su, Su))
+        point += side * (rng.uniform(0.0, off, len(cells)) * spacing / np.linalg.norm(side, axis=1))[:, None]
+    start = (at + rng.normal(size=at.shape) * 0.5).astype(np.float32)
+    return table, location, eye, point, start
+
+
 def _newton_at_eye(harness, locations, constants=None):
     """projection.newton_at_eye against glsl newton_at_eye: points reflected for an eye a cell
     away from the location the maps were traced from, solved from a start a little off."""
@@ -237,21 +262,9 @@ def _newton_at_eye(harness, locations, constants=None):
   r.ok = newton_at_eye(0, a.point, a.start, a.location, a.eye, A, after, image) ? 1.0 : 0.0;
   r.A = A; r.after = after; r.image = float(image);""",
         records=_records("RAY_SEGMENT"), maps=True, constants=constants)
-    rng = np.random.default_rng(5)
-    projector = locations["sphere"]
-    table, location = projector.patches, projector.rays.eye
-    n1 = table.size - 1
-    cells = rng.choice(np.nonzero(table.valid[:n1 * n1])[0], 3000)
-    at = np.stack([cells // n1, cells % n1], 1) + rng.uniform(0.1, 0.9, (len(cells), 2))
-    eye = location + np.array([0.2, -0.25, 0.15])
-    # The point on the ray the patch reflects for the eye, at a random distance.
-    S, Su, Sv, R, Ru, Rv = projection._patch(table.hot, *projection._cell(table, 0, at[:, 0].astype(np.float32),
-                                                                          at[:, 1].astype(np.float32)))
-    R_eye = projection.seen_from(S, Su, Sv, R, Ru, Rv, location.astype(np.float32), eye.astype(np.float32))[3]
-    point = (S + rng.uniform(0.5, 4.0, len(cells)) * R_eye).T.astype(np.float64)
-    start = (at + rng.normal(size=at.shape) * 0.5).astype(np.float32)
-    got = kernel.run(_maps(table, [0]), point=point, start=start, location=np.repeat(location[None], len(at), 0),
-                     eye=np.repeat(eye[None], len(at), 0))
+    table, location, eye, point, start = _eye_vectors(locations, np.random.default_rng(5))
+    got = kernel.run(_maps(table, [0]), point=point, start=start, location=np.repeat(location[None], len(point), 0),
+                     eye=np.repeat(eye[None], len(point), 0))
     ok, A, after, image = projection.newton_at_eye(table, 0, point, start, location, eye)
     same = (got["ok"] == 1.0) == ok
     same[ok] &= got["image"][ok] == image[ok]
@@ -273,6 +286,47 @@ def test_harness_sees_a_changed_step_at_the_eye(harness, locations, monkeypatch)
     constants = sources.shared_constants()
     monkeypatch.setattr(projection, "TRUST_PIXELS", 0.02)
     assert _newton_at_eye(harness, locations, constants)[0] < AGREE
+
+
+def _settle_at_eye(harness, locations, constants=None):
+    """projection.settle_at_eye against glsl settle_at_eye: points pushed off the rays the sphere
+    reflects for an eye a cell away by up to three ray spacings, settled from a start a little
+    off. On a convex mirror most of them have an image, which the damped step converges to; near
+    its rim, where the eye grazes it, they are not settled."""
+    from addon.core import projection
+
+    kernel = harness.Kernel(
+        ("patch", "linear", "eye_derivative", "newton"),
+        {"point": "vec3", "start": "vec2", "location": "vec3", "eye": "vec3"},
+        {"ok": "float", "A": "vec3", "after": "float", "X": "vec3"}, """
+  vec3 A, X;
+  float after;
+  r.ok = settle_at_eye(0, a.point, a.start, a.location, a.eye, 0, A, after, X) ? 1.0 : 0.0;
+  r.A = A; r.after = after; r.X = X;""",
+        records=_records("RAY_SEGMENT"), maps=True, constants=constants)
+    table, location, eye, point, start = _eye_vectors(locations, np.random.default_rng(6), 3.0)
+    got = kernel.run(_maps(table, [0]), point=point, start=start, location=np.repeat(location[None], len(point), 0),
+                     eye=np.repeat(eye[None], len(point), 0))
+    ok, A, after, X = projection.settle_at_eye(table, 0, point, start, location, eye, 0)
+    same = (got["ok"] == 1.0) == ok
+    for values, name in ((A, "A"), (after, "after"), (X, "X")):
+        same[ok] &= harness.close(got[name][ok], values[ok], 1.0, 1e-4)
+    return same.mean(), ok.mean()
+
+
+def test_settle_at_the_eye(harness, locations):
+    share, settled = _settle_at_eye(harness, locations)
+    assert share >= AGREE and 0.2 < settled < 0.95, (share, settled)
+
+
+def test_harness_sees_a_changed_damping(harness, locations, monkeypatch):
+    """The settling step damped a hundred times more, in numpy only: it falls short."""
+    from addon.blender.gpu import sources
+    from addon.core import projection
+
+    constants = sources.shared_constants()
+    monkeypatch.setattr(projection, "SETTLE_DAMPING", 1.0)
+    assert _settle_at_eye(harness, locations, constants)[0] < AGREE
 
 
 def _eye_derivatives(harness, bounces, edit=None):

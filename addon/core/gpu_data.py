@@ -43,6 +43,8 @@ SEED_SOLVED, SEED_CLOSEST, SEED_NONE = 1.0, 0.5, 0.0
 SEED_STEP_PIXELS = 16.0
 # CornerProjection.path_after of a corner that does not see the point (no path is this long).
 UNSEEN = -1.0e30
+# MorphedVertex.seen of a vertex settled on the edge of an image (Projection.settled): 1 where seen.
+SETTLED = 0.5
 
 
 def fine_box(reflector_box, scene_box):

@@ -351,7 +351,7 @@ MESH_TRIANGLE = TexelRecord("MeshTriangle", [
 # What the GPU morph writes per vertex and layer, and its draw reads.
 MORPHED_VERTEX = TexelRecord("MorphedVertex", [
     Field("virtual_point", "vec3", "where the vertex is drawn: on the eye's ray through A, at the path length"),
-    Field("seen", "float", "1 where the blend shows the vertex, else 0"),
+    Field("seen", "float", "1 where the blend shows the vertex, gpu_data.SETTLED where it is settled, else 0"),
     Field("pixel", "vec2", "the heaviest corner's ray-map coordinates of the blended A (the straddle test)"),
     Field("mapped", "float", "1 where that pixel is known (A in front of that map), else 0"),
     Field("uv", "vec2", "texture coordinates"),

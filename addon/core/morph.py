@@ -21,13 +21,20 @@ normals do not depend on the eye). The answer is exact up to the ray map's inter
 decides whether the eye sees the point at all: near a fold, where a point's image exists for some
 corners only, blending alone shows images the eye has not (past the caustic) and misses ones it
 has. So the blend is polished wherever any corner sees the point. Later bounces are blended only.
+
+A point the polish finds no image of is *settled* instead where it lies just past a fold's
+caustic: it is drawn at the mirror point whose ray passes nearest it, on the fold
+(projection.settle_at_eye), so that a triangle with a vertex on each side is drawn up to the
+fold, not dropped (the bands along the wavy sheet's folds). It needs a start: a point settles
+only where some corner of the cell sees it. A triangle of settled vertices only is not drawn:
+past the fold the point has no image.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from .projection import LocationProjector, Projection, newton_at_eye, trivial_distance
+from .projection import LocationProjector, Projection, newton_at_eye, settle_at_eye, trivial_distance
 
 # A point is shown when the corners where it is valid hold at least this share of the weight.
 MIN_WEIGHT = 0.5
@@ -104,18 +111,22 @@ def combine(per_corner: list[tuple[float, LocationProjector, list[Projection]]],
             np.stack([p.reflection_point for _, _, p in corners]), step,
             np.stack([path_after(p, e) for _, e, p in corners]), after_step, eye, agreement_angle(cam), total,
             POLISH_WEIGHT if len(layer) == 1 else min_weight)
+        settled = settled_point = None
         if len(layer) == 1:
-            shown, A_eye, after = polish([q for w, q, _ in per_corner if w > NEGLIGIBLE_WEIGHT and layer in q.layers],
-                                         layer, image, points, shown, A_eye, eye, owner)
+            shown, A_eye, after, settled, settled_point = polish(
+                [q for w, q, _ in per_corner if w > NEGLIGIBLE_WEIGHT and layer in q.layers],
+                layer, image, points, shown, A_eye, eye, owner)
+        drawn = shown if settled is None else shown | settled
         to_A = A_eye - eye
         dist = np.linalg.norm(to_A, axis=1)
-        depth = np.where(shown, dist + after, np.nan)
-        virtual = eye + to_A / np.where(shown, dist, 1.0)[:, None] * depth[:, None]
+        depth = np.where(drawn, dist + after, np.nan)
+        virtual = eye + to_A / np.where(drawn, dist, 1.0)[:, None] * depth[:, None]
         # Where the heaviest corner's map shows the blended point: all of a triangle's vertices
         # in one map let the caller find triangles torn across a fold, a silhouette or two images.
         ci, cj, front = cam.project(np.nan_to_num(A_eye))
-        pixel = np.where((shown & front)[:, None], np.stack([ci, cj], axis=1), np.nan)
-        out.append(Projection(layer, shown, A_eye, depth, virtual, pixel, image=image))
+        pixel = np.where((drawn & front)[:, None], np.stack([ci, cj], axis=1), np.nan)
+        out.append(Projection(layer, shown, A_eye, depth, virtual, pixel, image=image, settled=settled,
+                              settled_point=settled_point))
     return out
 
 
@@ -125,25 +136,42 @@ def polish(locations: list[LocationProjector], layer, image: int, points, shown,
     heaviest corner's, and for the points it does not solve the next corner's, and so on (near
     a silhouette the corners see different rims). An answer counts when it converges on a valid
     patch, to the same ``image``, and is not a point of a reflector trivially reflecting itself.
-    Returns shown, A and the path after A."""
+    A point no corner solves is settled (projection.settle_at_eye) from the first corner whose
+    map has its blend in front. Returns shown, A, the path after A, settled and the settled
+    points (NaN where not settled)."""
     n = len(shown)
-    out = np.zeros(n, bool), np.full((n, 3), np.nan), np.full(n, np.nan)
+    out = np.zeros(n, bool), np.full((n, 3), np.nan), np.full(n, np.nan), np.zeros(n, bool), np.full((n, 3), np.nan)
     rows = np.nonzero(shown)[0]
+    starts = []
     for location in locations:
         l = location.layers.index(layer)
         ci, cj, front = location.rays.cameras[layer[0]].project(A[rows])
         run, start = rows[front], np.stack([ci[front], cj[front]], axis=1)
+        starts.append((location, l, run, start))
         valid, A_eye, after, turned = newton_at_eye(location.patches, l, points[run], start, location.rays.eye, eye)
-        valid &= turned == image
-        if owner is not None:
-            trivial = trivial_distance(location.octree.lo, location.octree.hi)
-            valid &= ~((np.asarray(owner)[run] >= 0) & (after < trivial))
+        valid &= (turned == image) & _not_trivial(location, owner, run, after)
         done = run[valid]
         out[0][done], out[1][done], out[2][done] = True, A_eye[valid], after[valid]
         rows = rows[~out[0][rows]]
         if len(rows) == 0:
             break
+    unsettled = ~out[0]
+    for location, l, run, start in starts:
+        first = unsettled[run]
+        run, start = run[first], start[first]
+        unsettled[run] = False
+        settled, A_near, after, X = settle_at_eye(location.patches, l, points[run], start, location.rays.eye, eye, image)
+        settled &= _not_trivial(location, owner, run, after)
+        done = run[settled]
+        out[1][done], out[2][done], out[3][done], out[4][done] = A_near[settled], after[settled], True, X[settled]
     return out
+
+
+def _not_trivial(location: LocationProjector, owner, rows, after) -> np.ndarray:
+    """Not a point of a reflector reflecting itself (no distance after the mirror)."""
+    if owner is None:
+        return np.ones(len(rows), bool)
+    return ~((np.asarray(owner)[rows] >= 0) & (after < trivial_distance(location.octree.lo, location.octree.hi)))
 
 
 def blend_corners(weight, valid, A, step, after, after_step, eye, tolerance: float, total: float,

@@ -44,6 +44,19 @@ TRUST_PIXELS = 6.0
 CONVERGED_PIXELS = 1e-3
 # Converged when the point is this close to the solved ray, in ray-map pixels.
 RESIDUAL_PIXELS = 0.01
+# A point with no image at the eye is *settled* (settle_at_eye) where the ray the eye sees passing
+# nearest it passes within this many ray spacings (the wider of the two) of it: a vertex just past
+# a fold's caustic, whose triangle is drawn up to the fold. Damped least
+# squares (Levenberg-Marquardt, this share of the normal matrix' diagonal added) finds that ray
+# where the equation has no solution; on the wavy sheet the settled vertices of triangles across a
+# fold lie a median 0.1-0.25 spacings from their ray.
+SETTLED_SPACINGS = 1.0
+SETTLE_DAMPING = 0.01
+# Not settled where the eye meets the mirror more obliquely than this cosine of incidence: near
+# the mirror's own silhouette (a tube's rim) the band drawn up to it smeared (knot, GPU path:
+# precision 83.7% without settling, 82.9% settling there too, 83.7% with this bound; the wavy
+# sheet's folds lose nothing).
+SETTLE_GRAZING = 0.3
 # A solution lies on its patch cell when within this share of a cell of it (float32 round-off
 # at a cell's edge); at the map's border the cell is the last one, extended, and this is the
 # border's tolerance too.
@@ -94,6 +107,11 @@ class Projection:
     path_gradient: np.ndarray | None = None  # (N, 3) d (depth - |reflection_point - eye|) / d eye
     footprint: np.ndarray | None = None  # (N,) distance between neighbouring rays at the point
     along: np.ndarray | None = None  # (N,) distance from the last bounce to the point
+    # (N,) bool, morphed first bounces only: no image, but settled (settle_at_eye) on the edge of
+    # one; reflection_point, depth, virtual_point and pixel are the settled ray's, and
+    # settled_point (N, 3) is the point of that ray drawn in the point's place.
+    settled: np.ndarray | None = None
+    settled_point: np.ndarray | None = None
     index: np.ndarray | None = None  # compact: the rows held, of ``size``
     size: int | None = None
     image: int = 0  # which of the layer's images (the module docstring)
@@ -557,9 +575,10 @@ def newton(table: PatchTable, chain: list[int], P, start, eye) -> _Solution:
                      image)
 
 
-def _iterate(field, P32, start):
+def _iterate(field, P32, start, damping: float = 0.0):
     """Newton's iteration on X(ci, cj, t) = S + t R = P from ``start`` (n, 2); ``field(ci, cj)``
-    gives S, dS/dci, dS/dcj, R, dR/dci, dR/dcj (each (3, n)). Returns ci, cj, t (float32)."""
+    gives S, dS/dci, dS/dcj, R, dR/dci, dR/dcj (each (3, n)). ``damping``: else damped least
+    squares (_step). Returns ci, cj, t (float32)."""
     ci = start[:, 0].astype(np.float32)
     cj = start[:, 1].astype(np.float32)
     S, _, _, R, _, _ = field(ci, cj)
@@ -570,7 +589,7 @@ def _iterate(field, P32, start):
         a_ci, a_cj, a_t = ci[act], cj[act], t[act]
         S, Su, Sv, R, Ru, Rv = field(a_ci, a_cj)
         F = np.take(P32, act, axis=1) - S - a_t * R  # right-hand side: J x = P - (S + t R)
-        du, dv, dt = _solve3(Su + a_t * Ru, Sv + a_t * Rv, R, F)
+        du, dv, dt = _step(Su + a_t * Ru, Sv + a_t * Rv, R, F, damping)
         big = np.maximum(np.abs(du), np.abs(dv))
         scale = np.minimum(1.0, TRUST_PIXELS / big)
         # A step into data that is not there (NaN), or off a singular patch (inf), leaves the
@@ -583,6 +602,17 @@ def _iterate(field, P32, start):
         if len(act) == 0:
             break
     return ci, cj, t
+
+
+def _step(a, b, c, F, damping: float):
+    """The step x with J x = F, J = [a b c] (Newton), or with damping the least-squares step
+    (J^T J + damping diag(J^T J)) x = J^T F (Levenberg-Marquardt: defined where J is singular,
+    at a fold, and where F is out of its reach, past the fold)."""
+    if damping == 0.0:
+        return _solve3(a, b, c, F)
+    cols = (a, b, c)
+    normal = [np.stack([dot(x, y) * (1 + damping if x is y else 1) for y in cols]) for x in cols]
+    return _solve3(*normal, np.stack([dot(x, F) for x in cols]))
 
 
 def seen_from(S, Su, Sv, R, Ru, Rv, location, eye):
@@ -613,18 +643,24 @@ def seen_from(S, Su, Sv, R, Ru, Rv, location, eye):
     return S, Su, Sv, RE, turned[0], turned[1]
 
 
-def newton_at_eye(table: PatchTable, layer: int, P, start, location, eye):
-    """Solve S(ci, cj) + t R_E(ci, cj) = P on a first-bounce layer's patches, R_E the patch's
-    reflected directions for ``eye`` (seen_from), from ``start`` (n, 2): the morph's answer
-    made exact at the eye (morph.polish). Returns valid (n,), the reflection point (n, 3), the
-    distance after it (n,) and the image (n,) int8, checked as newton() checks its answers."""
-    P32 = np.ascontiguousarray(np.asarray(P).T, dtype=np.float32)
+def _field_at_eye(table: PatchTable, layer: int, location, eye):
+    """A first-bounce layer's patches with the reflected directions for ``eye`` (seen_from)."""
     location = np.asarray(location, np.float32)
     eye = np.asarray(eye, np.float32)
 
     def field(ci, cj):
         return seen_from(*_patch(table.hot, *_cell(table, layer, ci, cj)), location, eye)
 
+    return field
+
+
+def newton_at_eye(table: PatchTable, layer: int, P, start, location, eye):
+    """Solve S(ci, cj) + t R_E(ci, cj) = P on a first-bounce layer's patches, R_E the patch's
+    reflected directions for ``eye`` (seen_from), from ``start`` (n, 2): the morph's answer
+    made exact at the eye (morph.polish). Returns valid (n,), the reflection point (n, 3), the
+    distance after it (n,) and the image (n,) int8, checked as newton() checks its answers."""
+    P32 = np.ascontiguousarray(np.asarray(P).T, dtype=np.float32)
+    field = _field_at_eye(table, layer, location, eye)
     with np.errstate(all="ignore"):
         ci, cj, t = _iterate(field, P32, start)
         pt = patch_point(table, layer, ci, cj)
@@ -636,6 +672,34 @@ def newton_at_eye(table: PatchTable, layer: int, P, start, location, eye):
         valid = (pt.ok & (np.sqrt(dot(F, F)) <= RESIDUAL_PIXELS * footprint)
                  & (t >= -footprint) & (t <= pt.length + footprint) & np.isfinite(S).all(axis=0))
     return valid, S.T.astype(np.float64), t.astype(np.float64), image
+
+
+def settle_at_eye(table: PatchTable, layer: int, P, start, location, eye, image: int):
+    """Where the eye sees nearest a point that has no image at it (newton_at_eye found none):
+    damped least squares on S + t R_E = P from ``start`` (n, 2) gives the mirror point whose
+    reflected ray passes nearest P, and the point X = S + t R_E of that ray nearest it. Past a
+    fold's caustic that ray lies on the fold: a triangle with a vertex on each side is drawn up
+    to the fold with X in the vertex's place (past the mirror's edge the border cells' extension
+    holds an answer, off the map: not settled). Returns settled
+    (n,): on a valid patch, ahead of the mirror, within SETTLED_SPACINGS of the rays' wider spacing
+    there, not where the eye grazes the mirror (SETTLE_GRAZING), and not an exact answer of the
+    other ``image``; the reflection point (n, 3), the distance after it (n,) and X (n, 3)."""
+    P32 = np.ascontiguousarray(np.asarray(P).T, dtype=np.float32)
+    field = _field_at_eye(table, layer, location, eye)
+    with np.errstate(all="ignore"):
+        ci, cj, t = _iterate(field, P32, start, SETTLE_DAMPING)
+        pt = patch_point(table, layer, ci, cj)
+        S, Su, Sv, R, Ru, Rv = field(ci, cj)
+        X = S + t * R
+        miss = np.sqrt(dot(P32 - X, P32 - X))
+        Ju, Jv = Su + t * Ru, Sv + t * Rv
+        wide, narrow = np.sqrt(np.maximum(dot(Ju, Ju), dot(Jv, Jv))), np.sqrt(np.minimum(dot(Ju, Ju), dot(Jv, Jv)))
+        other = (miss <= RESIDUAL_PIXELS * narrow) & ((dot(Ju, _cross(Jv, R)) > 0) != (image == 1))
+        normal = _unit(_unit(pt.R) - _unit(pt.S - np.asarray(location, np.float32)[:, None]))
+        grazing = np.abs(dot(normal, _unit(S - np.asarray(eye, np.float32)[:, None]))) < SETTLE_GRAZING
+        settled = (pt.ok & (miss <= SETTLED_SPACINGS * wide) & ~other & ~grazing & (t >= 0) & (t <= pt.length)
+                   & np.isfinite(X).all(axis=0))
+    return settled, S.T.astype(np.float64), t.astype(np.float64), X.T.astype(np.float64)
 
 
 def pixel_gradient(table: PatchTable, layer: int, P, pixel) -> np.ndarray:

@@ -449,11 +449,15 @@ def _moving_items(cache, geometry: Geometry, eye, matrix_world) -> list[DrawItem
     sh = shaders.reflected_virtual()
     items = []
     for p in cache.morph(world, eye):
-        keep = p.valid[m.triangles].all(axis=1) & ~straddling(m.triangles, p.pixel)
+        settled = np.zeros(len(p.valid), bool) if p.settled is None else p.settled
+        drawn = p.valid | settled
+        # Every vertex drawn and one seen (a triangle of settled vertices only shows nothing).
+        keep = drawn[m.triangles].all(axis=1) & p.valid[m.triangles].any(axis=1) & ~straddling(m.triangles, p.pixel)
         if not keep.any():
             continue
-        attrs = {"pos": p.virtual_point, "nor": normals, "uv": m.attributes["uv"], "world": world,
-                 "drop": (~p.valid).astype(np.float32)}
+        drop = np.where(p.valid, 0.0, np.where(settled, shaders.DROP_SETTLED, shaders.DROPPED))
+        surface = world if p.settled_point is None else np.where(settled[:, None], p.settled_point, world)
+        attrs = {"pos": p.virtual_point, "nor": normals, "uv": m.attributes["uv"], "world": surface, "drop": drop}
         attrs = {k: np.nan_to_num(np.asarray(v, np.float32)) for k, v in attrs.items()}
         for g, sl in geometry.group_slices():
             tris = m.triangles[sl][keep[sl]]

@@ -8,7 +8,8 @@ Reflected triangles come in three kinds:
 - morphed: a compute pass (morph_compute) has morphed every vertex; the draw fetches them (GPU path).
 Every reflection fragment is kept only where its first reflector is the visible one (the id
 pass) and, past the first bounce, where the previous bounce shows its last reflector (a
-portal), and it drops out where any vertex of its triangle is not seen in that layer.
+portal), and it drops out where any vertex of its triangle is not seen in that layer (or every
+one is only settled on the image's edge).
 Reflectors drawn in a reflection are portals: they write their id, not a colour.
 """
 
@@ -28,9 +29,12 @@ from .textures import ROW_WIDTH
 # (for measuring against ray-traced ground truth).
 SHADED, POSITION = 0, 1
 LIGHT = (0.3, -0.4, 0.87, 0.35)  # towards the light, and the ambient share
-# v_drop of a vertex not seen (0 where seen): interpolated over a triangle it stays above
-# DROP_BELOW everywhere but within a millionth of the triangle's seen corners.
-DROPPED, DROP_BELOW = 1.0e6, 0.5
+# v_drop of a vertex: 0 where seen, DROP_SETTLED where settled on the edge of an image
+# (projection.settle_at_eye), DROPPED where not seen. A fragment stays under DROP_BELOW: where
+# every vertex of its triangle is seen or settled and not all are settled (within a thousandth
+# of a seen corner's share), so a triangle across the edge of an image is drawn up to that edge.
+DROPPED, DROP_SETTLED = 1.0e6, 0.25
+DROP_BELOW = DROP_SETTLED * (1 - 1e-3)
 # Mirrors are drawn this share of w in front of their own depth (over the viewport's mirror).
 MIRROR_DEPTH_BIAS = 1.0e-5
 # Samplers of every reflected-triangle shader; kind-specific ones start at FIRST_EXTRA_SAMPLER.
@@ -119,7 +123,8 @@ def reflected_info(kind: str, *inputs: str):
     info.sampler(1, "FLOAT_2D", "ids")
     info.sampler(2, "FLOAT_2D", "portals")
     info.vertex_out(_interface(f"reflmorph_{kind}_iface", [("no_perspective", "v_drop")]))
-    sources.define(info, OUTPUT_POSITION=POSITION, DROPPED=DROPPED, DROP_BELOW=DROP_BELOW, ROW_WIDTH=ROW_WIDTH)
+    sources.define(info, OUTPUT_POSITION=POSITION, DROPPED=DROPPED, DROP_SETTLED=DROP_SETTLED, DROP_BELOW=DROP_BELOW,
+                   ROW_WIDTH=ROW_WIDTH)
     info.fragment_source(sources.compose("shading", "reflector_ids", "reflector_mask", "reflected_fragment"))
     return info
 

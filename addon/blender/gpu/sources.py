@@ -14,10 +14,12 @@ from ...core import gpu_data, grid, morph, projection, raymap, subdivision
 # (module, name) of every number the GLSL shares with numpy.
 SHARED = (
     (projection, "ITERATIONS"), (projection, "TRUST_PIXELS"), (projection, "CONVERGED_PIXELS"),
-    (projection, "RESIDUAL_PIXELS"), (projection, "EDGE_TOLERANCE"), (raymap, "IN_FRONT"),
+    (projection, "RESIDUAL_PIXELS"), (projection, "SETTLED_SPACINGS"), (projection, "SETTLE_DAMPING"),
+    (projection, "SETTLE_GRAZING"), (projection, "EDGE_TOLERANCE"), (raymap, "IN_FRONT"),
     (morph, "MIN_WEIGHT"), (morph, "POLISH_WEIGHT"), (morph, "FULL_WEIGHT"), (morph, "NEGLIGIBLE_WEIGHT"),
     (subdivision, "STRADDLE_PIXELS"), (gpu_data, "SEED_GRID"), (gpu_data, "SEED_STEP_PIXELS"),
-    (gpu_data, "SEED_SOLVED"), (gpu_data, "SEED_NONE"), (gpu_data, "UNSEEN"), (grid, "CELL_CORNERS"),
+    (gpu_data, "SEED_SOLVED"), (gpu_data, "SEED_NONE"), (gpu_data, "UNSEEN"), (gpu_data, "SETTLED"),
+    (grid, "CELL_CORNERS"),
 )
 
 

@@ -26,17 +26,21 @@ void main()
     add_corner(first, second, w, p.reflection_point, p.eye_jacobian * off, p.path_after, dot(p.path_gradient, off),
                eye, blend.agree_angle);
   }
-  vec3 A;
+  vec3 A, X;
   float after;
+  bool settled = false;
   bool shown = blended(first, second, total, blend.polish == 1 ? POLISH_WEIGHT : MIN_WEIGHT, A, after);
   if (shown && blend.polish == 1) {
     shown = polished(blend.cell, blend.camera, blend.has_map, pos, blend.image, int(round(owner)),
-                     blend.trivial_distance, A, after);
+                     blend.trivial_distance, A, after, settled, X);
   }
   if (!shown) {
     drop_vertex();
     return;
   }
-  v_drop = 0.0;
+  if (settled) {
+    v_world = X;
+  }
+  v_drop = settled ? DROP_SETTLED : 0.0;
   gl_Position = view_proj * vec4(virtual_point(eye, A, after), 1.0);
 }

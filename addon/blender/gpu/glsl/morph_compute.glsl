@@ -77,21 +77,22 @@ void main()
   m.seen = 0.0;
   m.pixel = vec2(0.0);
   m.mapped = 0.0;
-  vec3 A;
+  vec3 A, X = x;
   float after;
+  bool settled = false;
   bool shown = blended(first, second, total, P.bounces == 1 ? POLISH_WEIGHT : MIN_WEIGHT, A, after);
   if (shown && P.bounces == 1) {
-    shown = polished(P.cell, P.camera, P.has_map, x, P.image, owner, P.trivial_distance, A, after);
+    shown = polished(P.cell, P.camera, P.has_map, x, P.image, owner, P.trivial_distance, A, after, settled, X);
   }
   if (shown) {
     bool front;
     m.virtual_point = virtual_point(eye, A, after);
-    m.seen = 1.0;
+    m.seen = settled ? SETTLED : 1.0;
     m.pixel = map_coords(P.camera[int(P.cell.order[0].x)], float(textureSize(maps, 0).x), A, front);
     m.mapped = front ? 1.0 : 0.0;
   }
   m.uv = vertex.uv;
-  m.world = x;
+  m.world = X;
   m.normal = mat3(model) * vertex.normal;  /* uniform scale assumed for lighting */
   store_MorphedVertex(MORPHED_STORE, TEXELS_PER_MORPHED_VERTEX * v, m);
 }

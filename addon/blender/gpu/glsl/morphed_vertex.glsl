@@ -1,6 +1,7 @@
 /* The GPU path's reflected triangles: vertex ``corner`` of triangle t reads its morphed vertex
    through the triangle texture, so a triangle is kept or dropped whole (a vertex unseen, or
-   the triangle torn across a fold, a silhouette or two images: subdivision.straddling). */
+   the triangle torn across a fold, a silhouette or two images: subdivision.straddling); a vertex
+   settled on an image's edge is drawn there, and v_drop drops a triangle of settled ones only. */
 #define MORPHED_FETCH(k) texelFetch(morphed, row_texel(k), 0)
 #define TRIANGLE_FETCH(k) texelFetch(triangles, row_texel(k), 0)
 
@@ -23,6 +24,6 @@ void main()
   v_world = m.world;
   v_normal = m.normal;
   v_uv = m.uv;
-  v_drop = 0.0;
+  v_drop = m.seen == SETTLED ? DROP_SETTLED : 0.0;
   gl_Position = view_proj * vec4(m.virtual_point, 1.0);
 }

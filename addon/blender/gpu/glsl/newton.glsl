@@ -56,14 +56,15 @@ Patch field_at(int map, vec2 uv, bool at_eye, vec3 location, vec3 eye)
   return at_eye ? seen_from(pt, location, eye) : pt;
 }
 
-/* projection._iterate: Newton on S + t R = x from ``uv``; returns (ci, cj, t). */
-vec3 iterate(int map, vec3 x, vec2 uv, bool at_eye, vec3 location, vec3 eye)
+/* projection._iterate: Newton on S + t R = x from ``uv`` (damped least squares with ``damping``);
+   returns (ci, cj, t). */
+vec3 iterate(int map, vec3 x, vec2 uv, bool at_eye, vec3 location, vec3 eye, float damping)
 {
   Patch pt = field_at(map, uv, at_eye, location, eye);
   float t = dot(x - pt.S, pt.R) / dot(pt.R, pt.R);
   for (int it = 0; it < ITERATIONS; it++) {
     pt = field_at(map, uv, at_eye, location, eye);
-    vec3 d = solve3(pt.Su + t * pt.Ru, pt.Sv + t * pt.Rv, pt.R, x - pt.S - t * pt.R);
+    vec3 d = step3(pt.Su + t * pt.Ru, pt.Sv + t * pt.Rv, pt.R, x - pt.S - t * pt.R, damping);
     if (any(isnan(d)) || any(isinf(d))) {
       break;  /* a step into data that is not there, or off a singular patch, leaves the point where it was */
     }
@@ -84,7 +85,7 @@ Corner newton(int first, int bounces, vec3 x, vec2 uv, vec3 eye)
 {
   int map = first + bounces - 1;
   Corner k;
-  vec3 solved = iterate(map, x, uv, false, eye, eye);
+  vec3 solved = iterate(map, x, uv, false, eye, eye, 0.0);
   uv = solved.xy;
   float t = solved.z;
   Patch pt = patch_at(map, uv);
@@ -114,7 +115,7 @@ Corner newton(int first, int bounces, vec3 x, vec2 uv, vec3 eye)
    its directions seen from ``eye``, from ``uv``; checked as newton() checks its answers. */
 bool newton_at_eye(int map, vec3 x, vec2 uv, vec3 location, vec3 eye, out vec3 A, out float after, out int image)
 {
-  vec3 solved = iterate(map, x, uv, true, location, eye);
+  vec3 solved = iterate(map, x, uv, true, location, eye, 0.0);
   float t = solved.z;
   Patch raw = patch_at(map, solved.xy);
   Patch pt = seen_from(raw, location, eye);
@@ -126,4 +127,27 @@ bool newton_at_eye(int map, vec3 x, vec2 uv, vec3 location, vec3 eye, out vec3 A
   image = dot(Ju, cross(Jv, pt.R)) > 0.0 ? 1 : 0;
   return raw.ok && length(F) <= RESIDUAL_PIXELS * footprint && t >= -footprint && t <= raw.len + footprint
          && finite(pt.S);
+}
+
+/* projection.settle_at_eye: where the eye sees nearest a point that newton_at_eye found no image
+   of, from ``uv``: the mirror point A whose reflected ray passes nearest x, the distance after it
+   and that ray's point X nearest x; whether it is settled (checked as settle_at_eye checks: not
+   where the eye grazes the mirror). */
+bool settle_at_eye(int map, vec3 x, vec2 uv, vec3 location, vec3 eye, int image, out vec3 A, out float after,
+                   out vec3 X)
+{
+  vec3 solved = iterate(map, x, uv, true, location, eye, SETTLE_DAMPING);
+  float t = solved.z;
+  Patch raw = patch_at(map, solved.xy);
+  Patch pt = seen_from(raw, location, eye);
+  X = pt.S + t * pt.R;
+  float miss = distance(x, X);
+  vec3 Ju = pt.Su + t * pt.Ru, Jv = pt.Sv + t * pt.Rv;
+  float wide = sqrt(max(dot(Ju, Ju), dot(Jv, Jv))), narrow = sqrt(min(dot(Ju, Ju), dot(Jv, Jv)));
+  bool other = miss <= RESIDUAL_PIXELS * narrow && (dot(Ju, cross(Jv, pt.R)) > 0.0) != (image == 1);
+  vec3 normal = normalize(normalize(raw.R) - normalize(raw.S - location));
+  bool grazing = abs(dot(normal, normalize(pt.S - eye))) < SETTLE_GRAZING;
+  A = pt.S;
+  after = t;
+  return raw.ok && miss <= SETTLED_SPACINGS * wide && !grazing && !other && t >= 0.0 && t <= raw.len && finite(X);
 }
