@@ -46,10 +46,10 @@ CONVERGED_PIXELS = 1e-3
 RESIDUAL_PIXELS = 0.01
 # A point with no image at the eye is *settled* (settle_at_eye) where the ray the eye sees passing
 # nearest it passes within this many ray spacings (the wider of the two) of it: a vertex just past
-# a fold's caustic, whose triangle is drawn up to the fold. Damped least
-# squares (Levenberg-Marquardt, this share of the normal matrix' diagonal added) finds that ray
-# where the equation has no solution; on the wavy sheet the settled vertices of triangles across a
-# fold lie a median 0.1-0.25 spacings from their ray.
+# a fold's caustic, whose triangle is drawn up to the fold. Damped least squares (Levenberg-
+# Marquardt, this share of the normal matrix' diagonal added) finds that ray where the equation
+# has no solution; on the wavy sheet the settled vertices of triangles across a fold lie a median
+# 0.1-0.25 spacings from their ray.
 SETTLED_SPACINGS = 1.0
 SETTLE_DAMPING = 0.01
 # Not settled where the eye meets the mirror more obliquely than this cosine of incidence: near
@@ -680,11 +680,12 @@ def settle_at_eye(table: PatchTable, layer: int, P, start, location, eye, image:
     reflected ray passes nearest P, and the point X = S + t R_E of that ray nearest it. Past a
     fold's caustic that ray lies on the fold: a triangle with a vertex on each side is drawn up
     to the fold with X in the vertex's place (past the mirror's edge the border cells' extension
-    holds an answer, off the map: not settled). Returns settled
-    (n,): on a valid patch, ahead of the mirror, within SETTLED_SPACINGS of the rays' wider spacing
-    there, not where the eye grazes the mirror (SETTLE_GRAZING), and not an exact answer of the
-    other ``image``; the reflection point (n, 3), the distance after it (n,) and X (n, 3)."""
+    holds an answer, off the map: not settled). Returns settled (n,): on a valid patch, ahead of
+    the mirror, within SETTLED_SPACINGS of the rays' wider spacing there, not where the eye grazes
+    the mirror (SETTLE_GRAZING), and not an exact answer of the other ``image``; the reflection
+    point (n, 3), the distance after it (n,) and X (n, 3)."""
     P32 = np.ascontiguousarray(np.asarray(P).T, dtype=np.float32)
+    location, eye = np.asarray(location, np.float32), np.asarray(eye, np.float32)
     field = _field_at_eye(table, layer, location, eye)
     with np.errstate(all="ignore"):
         ci, cj, t = _iterate(field, P32, start, SETTLE_DAMPING)
@@ -695,8 +696,8 @@ def settle_at_eye(table: PatchTable, layer: int, P, start, location, eye, image:
         Ju, Jv = Su + t * Ru, Sv + t * Rv
         wide, narrow = np.sqrt(np.maximum(dot(Ju, Ju), dot(Jv, Jv))), np.sqrt(np.minimum(dot(Ju, Ju), dot(Jv, Jv)))
         other = (miss <= RESIDUAL_PIXELS * narrow) & ((dot(Ju, _cross(Jv, R)) > 0) != (image == 1))
-        normal = _unit(_unit(pt.R) - _unit(pt.S - np.asarray(location, np.float32)[:, None]))
-        grazing = np.abs(dot(normal, _unit(S - np.asarray(eye, np.float32)[:, None]))) < SETTLE_GRAZING
+        normal = _unit(_unit(pt.R) - _unit(pt.S - location[:, None]))  # the mirror's, as seen_from has it
+        grazing = np.abs(dot(normal, _unit(S - eye[:, None]))) < SETTLE_GRAZING
         settled = (pt.ok & (miss <= SETTLED_SPACINGS * wide) & ~other & ~grazing & (t >= 0) & (t <= pt.length)
                    & np.isfinite(X).all(axis=0))
     return settled, S.T.astype(np.float64), t.astype(np.float64), X.T.astype(np.float64)

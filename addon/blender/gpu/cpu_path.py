@@ -449,14 +449,15 @@ def _moving_items(cache, geometry: Geometry, eye, matrix_world) -> list[DrawItem
     sh = shaders.reflected_virtual()
     items = []
     for p in cache.morph(world, eye):
+        # Later bounces settle nothing (settled is None there).
         settled = np.zeros(len(p.valid), bool) if p.settled is None else p.settled
-        drawn = p.valid | settled
         # Every vertex drawn and one seen (a triangle of settled vertices only shows nothing).
-        keep = drawn[m.triangles].all(axis=1) & p.valid[m.triangles].any(axis=1) & ~straddling(m.triangles, p.pixel)
+        keep = ((p.valid | settled)[m.triangles].all(axis=1) & p.valid[m.triangles].any(axis=1)
+                & ~straddling(m.triangles, p.pixel))
         if not keep.any():
             continue
         drop = np.where(p.valid, 0.0, np.where(settled, shaders.DROP_SETTLED, shaders.DROPPED))
-        surface = world if p.settled_point is None else np.where(settled[:, None], p.settled_point, world)
+        surface = np.where(settled[:, None], p.settled_point, world) if settled.any() else world
         attrs = {"pos": p.virtual_point, "nor": normals, "uv": m.attributes["uv"], "world": surface, "drop": drop}
         attrs = {k: np.nan_to_num(np.asarray(v, np.float32)) for k, v in attrs.items()}
         for g, sl in geometry.group_slices():
