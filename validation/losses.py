@@ -7,6 +7,9 @@ corners takes part, and its CPU-path view is compared with Cycles (measure.py's 
 mirror pixel where Cycles shows an object and we show nothing of it within the tolerance is
 put in the first class that explains it:
 
+- ``later path, image near`` / ``later path, no image near``: Cycles shows the point only
+  after more than one bounce (a one-bounce Cycles render shows another object or none there),
+  and a later-bounce image of it lies within 1.5 px of the pixel / none does;
 - ``no image``: no layer of that location has an image of Cycles' point there;
 - ``later bounce``: only a later-bounce layer's image lies within 1.5 px;
 - ``image elsewhere``: images exist, none within 1.5 px (the projection or the ray field);
@@ -17,7 +20,8 @@ put in the first class that explains it:
   cell's centre: cpu_path's plan), or ``kept, not drawn`` (the mirror's id pass or the depth
   test took it).
 
-Printed per class and object; the pixels are saved in FOLDER/losses.npz.
+Printed per class and object, after the recall of the pixels seen after one bounce and of
+those seen only after more; the pixels are saved in FOLDER/losses.npz.
 """
 
 from __future__ import annotations
@@ -65,6 +69,7 @@ def losses(name: str, frame: int, folder: Path, size=(320, 180)) -> Counter:
     eye = np.array(cam.matrix_world.translation)
     view = ReflectionView(context, cache, path="CPU")
     truth = render_positions(scene, size=size, reflections=scene.reflmorph.bounces)
+    one_bounce = render_positions(scene, size=size, reflections=1)
     ours = render_camera(context, cache, size=size, view=view, mode=shaders.POSITION, reflections="morph")
     err = truth.error_of(ours.colour)
     ys, xs = np.nonzero(err.mask & np.isinf(err.pixels))
@@ -75,19 +80,25 @@ def losses(name: str, frame: int, folder: Path, size=(320, 180)) -> Counter:
     cls[~near["any"]] = "no image"
     cls[~near[1] & near[2]] = "later bounce"
     cls[near[1]] = "first bounce, moving"  # replaced below for static objects
+    names = np.array(truth.objects + [None], dtype=object)
+    one_names = np.array(one_bounce.objects + [None], dtype=object)  # index -1: the background
+    later = err.mask & (one_names[one_bounce.object_index] != names[truth.object_index])
+    cls[later[ys, xs]] = np.where(near[2], "later path, image near", "later path, no image near")[later[ys, xs]]
     parts = {str(key): part for key, part in view.scene.parts.items()}
     cell = cache.locate(eye)
     for obj in np.unique(objects):
         part = next((p for k, p in parts.items() if obj in k), None)
-        rows = np.nonzero((objects == obj) & near[1])[0]
+        rows = np.nonzero((objects == obj) & near[1] & ~later[ys, xs])[0]
         if part is None or len(rows) == 0:
             continue
         cls[rows] = _why_not_drawn(cache, part, cell, Q[rows], near["key"][rows])
     print(f"{name} frame {frame} at location {node}: recall {100 * err.recall():.1f}%, precision "
           f"{100 * err.precision():.1f}%, {len(Q)} object pixels missed of {int(err.mask.sum())}")
+    for label, sel in (("seen after one bounce", err.mask & ~later), ("seen only after more", later)):
+        print(f"  {label}: {int(sel.sum())} pixels, recall {100 * (err.pixels[sel] <= 1).mean():.1f}%")
     out = Counter(zip(cls, objects))
     for (c, o), n in sorted(out.items(), key=lambda x: -x[1]):
-        print(f"  {c:<22} {o:<14} {n}")
+        print(f"  {c:<26} {o:<14} {n}")
     np.savez(folder / "losses.npz", ys=ys, xs=xs, cls=cls.astype(str), objects=objects)
     view.close()
     return out
