@@ -51,6 +51,7 @@ def losses(name: str, frame: int, folder: Path, size=(320, 180)) -> Counter:
     from addon.blender.groundtruth import render_positions
     from addon.blender.render import render_camera
     from addon.blender.view import ReflectionView
+    from addon.core.compare import TOLERANCE_PX
     from validation.session import open_copy
     from validation.shipped import scene_file
 
@@ -69,7 +70,8 @@ def losses(name: str, frame: int, folder: Path, size=(320, 180)) -> Counter:
     eye = np.array(cam.matrix_world.translation)
     view = ReflectionView(context, cache, path="CPU")
     truth = render_positions(scene, size=size, reflections=scene.reflmorph.bounces)
-    one_bounce = render_positions(scene, size=size, reflections=1)
+    # With one bounce in all, the one-bounce render would be this one again.
+    one_bounce = render_positions(scene, size=size, reflections=1) if scene.reflmorph.bounces > 1 else truth
     ours = render_camera(context, cache, size=size, view=view, mode=shaders.POSITION, reflections="morph")
     err = truth.error_of(ours.colour)
     ys, xs = np.nonzero(err.mask & np.isinf(err.pixels))
@@ -83,19 +85,21 @@ def losses(name: str, frame: int, folder: Path, size=(320, 180)) -> Counter:
     names = np.array(truth.objects + [None], dtype=object)
     one_names = np.array(one_bounce.objects + [None], dtype=object)  # index -1: the background
     later = err.mask & (one_names[one_bounce.object_index] != names[truth.object_index])
-    cls[later[ys, xs]] = np.where(near[2], "later path, image near", "later path, no image near")[later[ys, xs]]
+    later_here = later[ys, xs]
+    cls[later_here] = np.where(near[2], "later path, image near", "later path, no image near")[later_here]
     parts = {str(key): part for key, part in view.scene.parts.items()}
     cell = cache.locate(eye)
     for obj in np.unique(objects):
         part = next((p for k, p in parts.items() if obj in k), None)
-        rows = np.nonzero((objects == obj) & near[1] & ~later[ys, xs])[0]
+        rows = np.nonzero((objects == obj) & near[1] & ~later_here)[0]
         if part is None or len(rows) == 0:
             continue
         cls[rows] = _why_not_drawn(cache, part, cell, Q[rows], near["key"][rows])
     print(f"{name} frame {frame} at location {node}: recall {100 * err.recall():.1f}%, precision "
           f"{100 * err.precision():.1f}%, {len(Q)} object pixels missed of {int(err.mask.sum())}")
     for label, sel in (("seen after one bounce", err.mask & ~later), ("seen only after more", later)):
-        print(f"  {label}: {int(sel.sum())} pixels, recall {100 * (err.pixels[sel] <= 1).mean():.1f}%")
+        if sel.any():
+            print(f"  {label}: {int(sel.sum())} pixels, recall {100 * (err.pixels[sel] <= TOLERANCE_PX).mean():.1f}%")
     out = Counter(zip(cls, objects))
     for (c, o), n in sorted(out.items(), key=lambda x: -x[1]):
         print(f"  {c:<26} {o:<14} {n}")
